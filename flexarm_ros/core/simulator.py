@@ -1,0 +1,251 @@
+"""Offline closed loop: plant, sensors, observer, PD controller and monitor in one loop.
+
+Step ``k`` (time ``t_k = k dt``), in the order the node graph also follows:
+
+1. the plant's sensors sample ``y_k = h(x_k)`` (with the sensor model);
+2. the controller computes ``u_k`` from the estimate ``xhat_k`` and the reference at ``t_k``;
+3. the monitor takes ``eps_k = |th_c,meas - th_c_hat_k|^2`` and updates the flag;
+4. the plant integrates ``x_k -> x_{k+1}`` under ``u_k`` (saturation, faults, collisions);
+5. the observer integrates ``xhat_k -> xhat_{k+1}`` with ``y_k``, ``u_k`` and the reference held.
+
+The loop is one numba kernel run over chunks of steps (progress is reported
+between chunks); it calls the same step kernels as the nodes.
+"""
+
+import math
+import sys
+import time
+
+import numpy as np
+
+from ._jit import njit
+from .controller import pd_law, PDController, Reference, reference_eval
+from .integrators import INTEGRATORS
+from .model import clamped_angles
+from .monitor import Monitor, monitor_epsilon, monitor_update
+from .observer import FIELDS, observer_step
+from .perturbations import Collision, Fault, PerturbationSet
+from .plant import plant_step
+from .sensors import sense, SensorModel
+
+__all__ = ['SERIES', 'SimulationError', 'Simulation', 'run_loop']
+
+#: Names and per-sample shapes of the recorded time series.
+SERIES = {
+    't': (), 'x': (8,), 'xhat': (8,), 'y': (3,), 'u': (2,), 'u_motor': (2,),
+    'u_ext': (2,), 'ref': (4,), 'epsilon': (), 'flag': (), 'lambda_min': (), 'dls': (),
+}
+
+
+class SimulationError(RuntimeError):
+    """The closed loop left the finite numbers (observer or plant diverged)."""
+
+
+@njit
+def run_loop(k0, k1, dt, x, xh, mon, faults, collisions, noise, cpr, torque_limit,
+             integrator, ref_kind, ref_coef, ref_times, ref_points, kp, kd, field, gamma,
+             eta, sigma, threshold, dwell, p, out_t, out_x, out_xh, out_y, out_u,
+             out_um, out_ue, out_ref, out_eps, out_flag, out_lam, out_dls):
+    """Run steps ``k0 <= k < k1``; returns ``(x, xhat, k_stop)``, ``k_stop = k1`` on success.
+
+    ``x``, ``xh`` are the states at ``t_k0``; ``mon`` and ``faults`` are updated
+    in place; ``noise[k - k0]`` is the tip-sensor noise of sample ``k``.
+    """
+    for k in range(k0, k1):
+        t = k * dt
+        y = sense(x, noise[k - k0], cpr, p)
+        thc_hat = clamped_angles(xh, p)
+        ref = reference_eval(t, ref_kind, ref_coef, ref_times, ref_points)
+        u = pd_law(thc_hat, ref, kp, kd)
+        eps = monitor_epsilon(y, thc_hat)
+        flag = monitor_update(mon, eps, t, threshold, dwell)
+        xn, u_motor, u_ext = plant_step(x, u, t, dt, faults, collisions, torque_limit,
+                                        integrator, p)
+        xhn, lam, dls = observer_step(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p)
+        out_t[k] = t
+        out_x[k] = x
+        out_xh[k] = xh
+        out_y[k] = y
+        out_u[k] = u
+        out_um[k] = u_motor
+        out_ue[k] = u_ext
+        out_ref[k] = ref
+        out_eps[k] = eps
+        out_flag[k] = flag
+        out_lam[k] = lam
+        out_dls[k] = dls
+        finite = True
+        for i in range(8):
+            if not (math.isfinite(xn[i]) and math.isfinite(xhn[i])):
+                finite = False
+        if not finite:
+            return x, xh, k
+        x = xn
+        xh = xhn
+    return x, xh, k1
+
+
+class Simulation:
+    """One offline run of the closed loop.
+
+    Parameters
+    ----------
+    params : FlexarmParams
+    x0, xhat0 : sequence of 8 floats
+        Initial plant state and estimate.
+    duration, dt : float
+        Run length and step [s]; ``duration / dt`` steps are run.
+    controller : PDController
+    observer : dict
+        ``field``, ``gamma``, ``eta``, ``sigma``.
+    monitor : Monitor
+    sensors : SensorModel
+    perturbations : PerturbationSet
+    integrator : {'rk4', 'euler'}
+    name : str
+    """
+
+    def __init__(self, params, x0, xhat0=None, duration=40.0, dt=1e-3, controller=None,
+                 observer=None, monitor=None, sensors=None, perturbations=None,
+                 integrator='rk4', name='run'):
+        self.p = params
+        self.x0 = np.asarray(x0, dtype=float).reshape(8)
+        self.xhat0 = np.zeros(8) if xhat0 is None else np.asarray(xhat0, float).reshape(8)
+        self.dt = float(dt)
+        self.n_steps = int(round(duration / dt))
+        self.duration = self.n_steps * self.dt
+        self.controller = PDController() if controller is None else controller
+        obs = {'field': 'open_loop', 'gamma': (6.0, 11.0, 6.0, 3.0, 2.0),
+               'eta': 1e-3, 'sigma': 1e-2}
+        obs.update(observer or {})
+        if obs['field'] not in FIELDS:
+            raise ValueError(f"observer.field: expected one of {sorted(FIELDS)}, "
+                             f"got {obs['field']!r}")
+        self.observer = obs
+        self.monitor = Monitor() if monitor is None else monitor
+        self.sensors = SensorModel() if sensors is None else sensors
+        self.perturbations = PerturbationSet() if perturbations is None else perturbations
+        if integrator not in INTEGRATORS:
+            raise ValueError(f'integrator: expected one of {sorted(INTEGRATORS)}, '
+                             f'got {integrator!r}')
+        self.integrator = integrator
+        self.name = name
+
+    @classmethod
+    def from_scenario(cls, scenario, integrator='rk4'):
+        """Build the run described by a :class:`~flexarm_ros.core.scenario.Scenario`."""
+        ref = scenario.controller.reference
+        reference = _reference_from_config(ref)
+        controller = PDController(scenario.controller.kp, scenario.controller.kd, reference)
+        observer = {'field': scenario.observer.field, 'gamma': tuple(scenario.observer.gamma),
+                    'eta': scenario.observer.eta, 'sigma': scenario.observer.sigma}
+        monitor = Monitor(scenario.monitor.threshold, scenario.monitor.dwell)
+        sc = scenario.sensors
+        sensors = SensorModel('ideal', encoder_cpr=sc.encoder_cpr,
+                              tip_noise_std=sc.tip_noise_std,
+                              torque_limit=tuple(sc.torque_limit),
+                              command_timeout=sc.command_timeout, seed=sc.seed)
+        sensors.profile = sc.profile
+        faults, collisions = [], []
+        for ev in scenario.events:
+            if type(ev).__name__ == 'ActuatorFault':
+                faults.append(Fault(ev.motor, ev.mode, ev.start, ev.end,
+                                    efficiency=ev.efficiency, bias=ev.bias))
+            else:
+                collisions.append(Collision(ev.link, ev.position, ev.force, ev.start, ev.end,
+                                            ev.mapping))
+        return cls(scenario.model, scenario.x0, scenario.xhat0, scenario.duration, scenario.dt,
+                   controller, observer, monitor, sensors, PerturbationSet(faults, collisions),
+                   integrator, scenario.name)
+
+    @property
+    def events(self):
+        """The injected faults and collisions."""
+        return self.perturbations.faults + self.perturbations.collisions
+
+    def run(self, progress=None, chunk_seconds=1.0):
+        """Run the whole loop; returns a dict of arrays keyed as :data:`SERIES`.
+
+        Parameters
+        ----------
+        progress : file-like or callable or None
+            Where to report progress between chunks (a callable gets the
+            fraction done); None for silence.
+        chunk_seconds : float
+            Simulated time per kernel call.
+
+        Raises
+        ------
+        SimulationError
+            If the state or the estimate becomes non-finite; the series up to
+            that step are attached as ``exc.series``.
+        """
+        n = self.n_steps
+        series = {k: np.zeros((n,) + s) for k, s in SERIES.items()}
+        series['flag'] = np.zeros(n, dtype=np.int8)
+        series['dls'] = np.zeros(n, dtype=np.bool_)
+        self.monitor.reset()
+        self.sensors.reset()
+        self.perturbations.reset()
+        mon = self.monitor.state
+        faults = self.perturbations.fault_rows
+        obs = self.observer
+        args_ref = self.controller.reference.kernel_args
+        x = self.x0.copy()
+        xh = self.xhat0.copy()
+        chunk = max(1, int(round(chunk_seconds / self.dt)))
+        t_wall = time.perf_counter()
+        k = 0
+        while k < n:
+            k1 = min(n, k + chunk)
+            noise = self.sensors.noise(k1 - k)
+            x, xh, k_stop = run_loop(
+                k, k1, self.dt, x, xh, mon, faults, self.perturbations.collision_rows, noise,
+                self.sensors.encoder_cpr, self.sensors.torque_limit,
+                INTEGRATORS[self.integrator], *args_ref, self.controller.kp,
+                self.controller.kd, FIELDS[obs['field']], np.asarray(obs['gamma'], float),
+                float(obs['eta']), float(obs['sigma']), self.monitor.threshold,
+                self.monitor.dwell, self.p, series['t'], series['x'], series['xhat'],
+                series['y'], series['u'], series['u_motor'], series['u_ext'], series['ref'],
+                series['epsilon'], series['flag'], series['lambda_min'], series['dls'])
+            if k_stop < k1:
+                cut = {key: val[:k_stop + 1] for key, val in series.items()}
+                err = SimulationError(
+                    f'{self.name}: state or estimate became non-finite after '
+                    f't = {k_stop * self.dt:.3f} s (observer {obs["field"]}, '
+                    f'eta={obs["eta"]}, sigma={obs["sigma"]})')
+                err.series = cut
+                raise err
+            k = k1
+            _report(progress, k / n, self.name)
+        self.wall_time = time.perf_counter() - t_wall
+        self.final_state = x
+        self.final_estimate = xh
+        if progress is not None and not callable(progress):
+            progress.write('\n')
+        return series
+
+
+def _report(progress, fraction, name):
+    if progress is None:
+        return
+    if callable(progress):
+        progress(fraction)
+        return
+    bar = int(round(30 * fraction))
+    progress.write(f'\r{name}: [{"#" * bar}{"." * (30 - bar)}] {100 * fraction:5.1f} %')
+    progress.flush()
+
+
+def _reference_from_config(ref):
+    kind = ref.type
+    if kind == 'sinusoid':
+        return Reference.sinusoid(ref.amplitude, ref.omega, ref.phase, ref.offset)
+    if kind == 'setpoint':
+        return Reference.setpoint(ref.value)
+    return Reference.waypoints(ref.times, ref.positions)
+
+
+def default_progress():
+    """Progress on stderr when it is a terminal, else None."""
+    return sys.stderr if sys.stderr.isatty() else None
