@@ -21,16 +21,23 @@ __all__ = [
 
 @njit
 def gram(a):
-    """``a^T a`` for a square matrix, by explicit loops (symmetric by construction)."""
+    """``a^T a`` for a square matrix, as a sum of row outer products skipping zeros.
+
+    The observer's J_Phi has six sparse rows; skipping their zeros makes this a
+    third of the dense cost. The result is symmetric by construction.
+    """
     n = a.shape[0]
-    out = np.empty((n, n))
+    out = np.zeros((n, n))
+    for k in range(n):
+        for i in range(n):
+            aki = a[k, i]
+            if aki == 0.0:
+                continue
+            for j in range(i, n):
+                out[i, j] += aki * a[k, j]
     for i in range(n):
-        for j in range(i, n):
-            s = 0.0
-            for k in range(n):
-                s += a[k, i] * a[k, j]
-            out[i, j] = s
-            out[j, i] = s
+        for j in range(i + 1, n):
+            out[j, i] = out[i, j]
     return out
 
 
@@ -141,14 +148,16 @@ def cholesky_solve(a, b, shift):
 
 
 @njit
-def min_eig_symmetric(a):
+def min_eig_symmetric(a, psd=False):
     """Smallest eigenvalue of a symmetric matrix.
 
     Householder reduction to tridiagonal form, then bisection on the Sturm
     sequence count. The bracket starts from the Gershgorin lower bound and the
     smallest diagonal entry (a Rayleigh quotient, hence an upper bound); the
     result is accurate to ``1e-10`` relative or to the rounding level
-    ``4 eps max|lambda|`` of the data, whichever is larger.
+    ``4 eps max|lambda|`` of the data, whichever is larger. With ``psd`` (the
+    matrix is known to be positive semidefinite, e.g. a Gram matrix) the
+    bracket starts at ``-4 eps max|lambda|`` instead.
     """
     n = a.shape[0]
     m = a.copy()
@@ -207,6 +216,8 @@ def min_eig_symmetric(a):
         hi = min(hi, d[i])
     scale = max(abs(lo), abs(top), 1e-300)
     tol = 4.0 * np.finfo(np.float64).eps * scale
+    if psd:
+        lo = max(lo, -tol)
     while hi - lo > max(tol, 1e-10 * abs(hi)):
         mid = 0.5 * (lo + hi)
         if mid <= lo or mid >= hi:

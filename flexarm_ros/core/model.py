@@ -165,13 +165,15 @@ def solve_mass(q, r, p):
     b14 = p.h2 * c2
     g = b12 / p.J2
     s = b11 - b12 * g - b13 * b13 - b14 * b14
-    a1 = (r[0] - g * r[1] - b13 * r[2] - b14 * r[3]) / s
-    out = np.empty_like(r)
-    out[0] = a1
-    out[1] = (r[1] - b12 * a1) / p.J2
-    out[2] = r[2] - b13 * a1
-    out[3] = r[3] - b14 * a1
-    return out
+    r2 = r.reshape((4, -1))
+    out = np.empty(r2.shape)
+    for j in range(r2.shape[1]):
+        a1 = (r2[0, j] - g * r2[1, j] - b13 * r2[2, j] - b14 * r2[3, j]) / s
+        out[0, j] = a1
+        out[1, j] = (r2[1, j] - b12 * a1) / p.J2
+        out[2, j] = r2[2, j] - b13 * a1
+        out[3, j] = r2[3, j] - b14 * a1
+    return out.reshape(r.shape)
 
 
 @njit
@@ -237,15 +239,24 @@ def accel_jacobian(q, qd, tau, dtau, p):
         ``r = tau - c - K q - D qdot``.
     """
     qdd = accel(q, qd, tau, p)
-    db = mass_matrix_derivative(q, p)
     dcq, dcv = coriolis_jacobian(q, qd, p)
+    # dB/dq_k qddot, from the structure of dB (only theta2, delta1, delta2 enter B)
+    c2 = math.cos(q[1])
+    s2 = math.sin(q[1])
+    hd = p.h1 * q[2] + p.h2 * q[3]
+    a = -p.h3 * s2 - hd * c2
+    bq = np.zeros((4, 4))
+    bq[0, 1] = 2.0 * a * qdd[0] + a * qdd[1] - p.h1 * s2 * qdd[2] - p.h2 * s2 * qdd[3]
+    bq[1, 1] = a * qdd[0]
+    bq[2, 1] = -p.h1 * s2 * qdd[0]
+    bq[3, 1] = -p.h2 * s2 * qdd[0]
+    for k, hk in ((2, p.h1), (3, p.h2)):
+        bq[0, k] = -hk * s2 * (2.0 * qdd[0] + qdd[1])
+        bq[1, k] = -hk * s2 * qdd[0]
     rhs = np.empty((4, 8))
     for i in range(4):
         for k in range(4):
-            bq = 0.0
-            for j in range(4):
-                bq += db[k, i, j] * qdd[j]
-            rhs[i, k] = dtau[i, k] - dcq[i, k] - bq
+            rhs[i, k] = dtau[i, k] - dcq[i, k] - bq[i, k]
             rhs[i, 4 + k] = dtau[i, 4 + k] - dcv[i, k]
     rhs[2, 2] -= p.k1
     rhs[3, 3] -= p.k2

@@ -29,8 +29,7 @@ import numpy as np
 
 from ._jit import njit
 from .integrators import make_stepper
-from .linalg import (cholesky_solve, gram, is_positive_definite, lu_solve, min_eig_symmetric,
-                     transpose_times)
+from .linalg import cholesky_solve, gram, is_positive_definite, min_eig_symmetric, transpose_times
 from .model import accel_jacobian, clamped_angles, generalized_input, outputs
 
 __all__ = [
@@ -77,18 +76,18 @@ def phi_jacobian(x, u, ref, field, kp, kd, p):
     if field == 1:
         ue = _pd_of_state(x, ref, kp, kd, p)
         # du/dx: -kp_i C_i on q, -kd_i C_i on qdot, C_1 = e1, C_2 = (0, 1, dphi10, dphi20)
-        c2 = (0.0, 1.0, p.dphi10, p.dphi20)
-        du = np.zeros((2, 8))
-        du[0, 0] = -kp[0]
-        du[0, 4] = -kd[0]
-        for j in range(4):
-            du[1, j] = -kp[1] * c2[j]
-            du[1, 4 + j] = -kd[1] * c2[j]
-        for k in range(8):
-            dtau[0, k] = du[0, k]
-            dtau[1, k] = du[1, k]
-            dtau[2, k] = p.dphi10 * du[1, k]
-            dtau[3, k] = p.dphi20 * du[1, k]
+        # d tau / dx = G du/dx, du/dx = -(kp_i C_i, kd_i C_i) with
+        # C_1 = (1, 0, 0, 0), C_2 = (0, 1, dphi10, dphi20)
+        dtau[0, 0] = -kp[0]
+        dtau[0, 4] = -kd[0]
+        for j in range(1, 4):
+            cj = 1.0 if j == 1 else (p.dphi10 if j == 2 else p.dphi20)
+            dtau[1, j] = -kp[1] * cj
+            dtau[1, 4 + j] = -kd[1] * cj
+            dtau[2, j] = p.dphi10 * dtau[1, j]
+            dtau[2, 4 + j] = p.dphi10 * dtau[1, 4 + j]
+            dtau[3, j] = p.dphi20 * dtau[1, j]
+            dtau[3, 4 + j] = p.dphi20 * dtau[1, 4 + j]
     else:
         ue = u
     tau = generalized_input(ue, p)
@@ -115,10 +114,55 @@ def phi_jacobian(x, u, ref, field, kp, kd, p):
 
 
 @njit
-def _correction(jac, jtj, v, eta, sigma):
+def _solve_structured(jac, v, p):
+    """Solve ``J_Phi w = v`` using the six constant rows of ``J_Phi``.
+
+    The constant rows fix ``w_0 = v_0``, ``w_4 = v_1`` and give ``w_1, w_2`` in
+    terms of ``w_3`` (and ``w_5, w_6`` in terms of ``w_7``); the two dense rows
+    then leave a 2x2 system in ``(w_3, w_7)``. Returns ``(w, ok)``; ``ok`` is
+    False when that system (hence ``J_Phi``) is singular.
+    """
+    cy1 = p.phi1e / p.l2 - p.dphi10
+    cy2 = p.phi2e / p.l2 - p.dphi20
+    r = cy2 / cy1
+    # particular solution (w_3 = w_7 = 0) and the two null directions of the constant rows
+    w = np.zeros(8)
+    w[0] = v[0]
+    w[4] = v[1]
+    w[2] = v[6] / cy1
+    w[1] = v[3] - p.dphi10 * w[2]
+    w[6] = v[7] / cy1
+    w[5] = v[4] - p.dphi10 * w[6]
+    # direction e_a: (0, dphi10 r - dphi20, -r, 1, 0, 0, 0, 0); e_b the same on the rates
+    ea1 = p.dphi10 * r - p.dphi20
+    a11 = jac[2, 1] * ea1 - jac[2, 2] * r + jac[2, 3]
+    a12 = jac[2, 5] * ea1 - jac[2, 6] * r + jac[2, 7]
+    a21 = jac[5, 1] * ea1 - jac[5, 2] * r + jac[5, 3]
+    a22 = jac[5, 5] * ea1 - jac[5, 6] * r + jac[5, 7]
+    b1 = v[2]
+    b2 = v[5]
+    for k in range(8):
+        b1 -= jac[2, k] * w[k]
+        b2 -= jac[5, k] * w[k]
+    det = a11 * a22 - a12 * a21
+    if det == 0.0 or not np.isfinite(det):
+        return w, False
+    alpha = (b1 * a22 - a12 * b2) / det
+    beta = (a11 * b2 - a21 * b1) / det
+    w[1] += ea1 * alpha
+    w[2] -= r * alpha
+    w[3] = alpha
+    w[5] += ea1 * beta
+    w[6] -= r * beta
+    w[7] = beta
+    return w, True
+
+
+@njit
+def _correction(jac, jtj, v, eta, sigma, p):
     """``J^dagger v`` by Algorithm 1 given ``jtj = J^T J``; returns ``(w, dls_used)``."""
     if is_positive_definite(jtj, eta):
-        w, ok = lu_solve(jac, v)
+        w, ok = _solve_structured(jac, v, p)
         if ok:
             return w, False
     w, _ = cholesky_solve(jtj, transpose_times(jac, v), -sigma)
@@ -149,14 +193,14 @@ def observer_rhs(xh, args, first):
     v[6] = gamma[3] * e2
     v[7] = gamma[4] * e2
     jtj = gram(jac)
-    w, _ = _correction(jac, jtj, v, eta, sigma)
+    w, _ = _correction(jac, jtj, v, eta, sigma, p)
     out = np.empty(8)
     for i in range(4):
         out[i] = xh[4 + i] + w[i]
         out[4 + i] = qdd[i] + w[4 + i]
     lam = np.nan
     if first:
-        lam = min_eig_symmetric(jtj)
+        lam = min_eig_symmetric(jtj, True)
     return out, lam
 
 
