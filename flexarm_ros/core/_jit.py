@@ -7,7 +7,7 @@ runs the same functions as pure Python (the benchmark measures both).
 numba's on-disk cache is keyed by each function's own source file only: a
 cached kernel that calls a kernel of another, since edited, module would keep
 the old code. The cache therefore lives in a directory named after a hash of
-all core sources, under ``$NUMBA_CACHE_DIR`` when set, else under the user's
+the core sources that hold kernels (those importing this module), under ``$NUMBA_CACHE_DIR`` when set, else under the user's
 cache directory (``$XDG_CACHE_HOME`` or ``~/.cache``). This also keeps caching
 working when the package is installed read-only.
 """
@@ -24,9 +24,12 @@ def _cache_dir():
     here = os.path.dirname(os.path.abspath(__file__))
     digest = hashlib.sha1(numba.__version__.encode())
     for name in sorted(os.listdir(here)):
-        if name.endswith('.py'):
-            with open(os.path.join(here, name), 'rb') as stream:
-                digest.update(name.encode() + b'\0' + stream.read())
+        if not name.endswith('.py'):
+            continue
+        with open(os.path.join(here, name), 'rb') as stream:
+            source = stream.read()
+        if name == '_jit.py' or b'from ._jit import' in source:
+            digest.update(name.encode() + b'\0' + source)
     base = os.environ.get('NUMBA_CACHE_DIR') or os.path.join(
         os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache'),
         'flexarm_ros')

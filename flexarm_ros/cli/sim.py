@@ -1,0 +1,266 @@
+"""
+``flexarm-sim``: run a scenario offline and report what the monitor saw.
+
+Examples::
+
+    flexarm-sim --list
+    flexarm-sim nominal --summary nominal.json --plot figs/
+    flexarm-sim actuator_fault -p observer.eta=1e-2 -p duration=20 --save run.npz
+    flexarm-sim my_scenario.yaml --integrator euler --quiet --save run.csv
+
+The formatted summary goes to stdout, the progress bar and notes to stderr.
+Exit status: 0 on success, 2 on bad arguments or an invalid scenario
+(``flexarm-sim: error: <message>``), 1 when the simulation diverged (the
+summary, series and figures of the partial run are still written when asked)
+or an output file could not be written.
+"""
+
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+
+from flexarm_ros.core.metrics import format_summary, summarize
+from flexarm_ros.core.model import output_matrix
+from flexarm_ros.core.scenario import (
+    apply_overrides, list_scenarios, load_scenario, SCENARIO_DIR, ScenarioError)
+from flexarm_ros.core.simulator import Simulation, SimulationError
+
+__all__ = ['PROG', 'build_parser', 'main', 'run_settings', 'save_series', 'series_columns']
+
+PROG = 'flexarm-sim'
+#: Suffixes accepted by ``--save``.
+SAVE_FORMATS = ('.npz', '.csv')
+
+
+def build_parser():
+    """Build the argument parser of ``flexarm-sim``."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description='Run a Flexarm scenario offline (plant, observer, PD controller and '
+                    'monitor of Gaz et al., CDC 2022) and summarize the monitor flag.')
+    parser.add_argument('scenario', nargs='?',
+                        help='scenario YAML file, or the bare name of a bundled scenario '
+                             '(see --list)')
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='KEY=VALUE',
+                        help='override a scenario setting, e.g. observer.eta=0.01, '
+                             "'events[0].start=11', duration=10 (repeatable)")
+    parser.add_argument('--summary', metavar='FILE', help='write the summary as JSON')
+    parser.add_argument('--save', metavar='FILE',
+                        help='write all time series (.npz compressed, or .csv with a header)')
+    parser.add_argument('--plot', metavar='DIR', help='write the figures (png and svg)')
+    parser.add_argument('--integrator', choices=('rk4', 'euler'), default='rk4',
+                        help='plant integrator (default: %(default)s)')
+    parser.add_argument('--quiet', action='store_true',
+                        help='no progress bar and no notes on stderr')
+    parser.add_argument('--list', action='store_true',
+                        help='list the bundled scenarios and exit')
+    return parser
+
+
+def series_columns(series):
+    """
+    Flatten the series into column names and a matrix for a CSV file.
+
+    Parameters
+    ----------
+    series : dict of numpy.ndarray
+        Arrays with the same first dimension n; a 2-D array ``key`` of width
+        m gives the columns ``key0`` ... ``key<m-1>``.
+
+    Returns
+    -------
+    names : list of str
+    matrix : numpy.ndarray, shape (n, len(names)), float
+
+    """
+    names, cols = [], []
+    for key, val in series.items():
+        arr = np.asarray(val)
+        arr = arr.reshape(arr.shape[0], -1)
+        if arr.shape[1] == 1 and np.asarray(val).ndim == 1:
+            names.append(key)
+        else:
+            names += [f'{key}{i}' for i in range(arr.shape[1])]
+        cols.append(arr.astype(float))
+    return names, np.hstack(cols) if cols else np.zeros((0, 0))
+
+
+def save_series(series, path):
+    """
+    Write the series to ``path``: ``.npz`` (compressed, one array per key) or ``.csv``.
+
+    The CSV file has one header row (``t,x0,...,x7,xhat0,...``, see
+    :func:`series_columns`) and one row per sample; integer and boolean
+    series are written as integers.
+
+    Raises
+    ------
+    ValueError
+        On another suffix.
+    OSError
+        If the file cannot be written.
+
+    """
+    path = os.fspath(path)
+    suffix = os.path.splitext(path)[1].lower()
+    if suffix == '.npz':
+        np.savez_compressed(path, **{k: np.asarray(v) for k, v in series.items()})
+        return
+    if suffix != '.csv':
+        raise ValueError(f'--save: expected a .npz or .csv file, got {path!r}')
+    names, matrix = series_columns(series)
+    fmt = []
+    for key, val in series.items():
+        arr = np.asarray(val)
+        width = 1 if arr.ndim == 1 else int(np.prod(arr.shape[1:]))
+        kind = '%d' if arr.dtype.kind in 'biu' else '%.10g'
+        fmt += [kind] * width
+    np.savetxt(path, matrix, fmt=fmt, delimiter=',', header=','.join(names), comments='')
+
+
+def run_settings(scenario, integrator, overrides=()):
+    """Collect the settings of a run for the summary: all resolved ones but the events."""
+    settings = scenario.to_dict()
+    for key in ('name', 'description', 'duration', 'events'):
+        settings.pop(key, None)
+    settings.update({'source': scenario.source, 'overrides': list(overrides),
+                     'integrator': integrator})
+    return settings
+
+
+def _list(out):
+    names = list_scenarios()
+    if not names:
+        out.write(f'no scenarios in {SCENARIO_DIR}\n')
+        return
+    width = max(len(n) for n in names)
+    for name in names:
+        try:
+            text = ' '.join(load_scenario(name).description.split())
+        except ScenarioError as exc:
+            text = f'(invalid: {exc})'
+        if len(text) > 76:
+            text = text[:73].rstrip() + '...'
+        out.write(f'{name:<{width}}  {text}\n')
+
+
+def _error(message):
+    sys.stderr.write(f'{PROG}: error: {message}\n')
+
+
+def _check_outputs(args):
+    """Messages about output paths that cannot work, before the run."""
+    if args.save is not None and os.path.splitext(args.save)[1].lower() not in SAVE_FORMATS:
+        return f'--save: expected a .npz or .csv file, got {args.save!r}'
+    for opt, path in (('--summary', args.summary), ('--save', args.save)):
+        if path is None:
+            continue
+        parent = os.path.dirname(os.path.abspath(path))
+        if os.path.isdir(path):
+            return f'{opt}: {path!r} is a directory'
+        if not os.path.isdir(parent):
+            return f'{opt}: directory {parent!r} does not exist'
+    if args.plot is not None and os.path.exists(args.plot) and not os.path.isdir(args.plot):
+        return f'--plot: {args.plot!r} exists and is not a directory'
+    return None
+
+
+def _note(args, text):
+    if not args.quiet:
+        sys.stderr.write(text + '\n')
+
+
+def main(argv=None):
+    """
+    Run ``flexarm-sim``.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name; defaults to ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        Exit status: 0 ok, 1 diverged or output failure, 2 bad arguments.
+
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed usage and the error
+        return exc.code if isinstance(exc.code, int) else 2
+    if args.list:
+        _list(sys.stdout)
+        return 0
+    if args.scenario is None:
+        parser.print_usage(sys.stderr)
+        _error('the scenario is required (a file or a name from --list)')
+        return 2
+    problem = _check_outputs(args)
+    if problem:
+        _error(problem)
+        return 2
+    try:
+        scenario = load_scenario(args.scenario)
+        if args.param:
+            scenario = apply_overrides(scenario, args.param)
+        sim = Simulation.from_scenario(scenario, integrator=args.integrator)
+    except (ScenarioError, ValueError) as exc:
+        _error(str(exc))
+        return 2
+
+    progress = None if args.quiet else sys.stderr
+    status, failure = 'ok', None
+    try:
+        series = sim.run(progress=progress)
+    except SimulationError as exc:
+        if progress is not None:
+            progress.write('\n')
+        status, failure = 'diverged', str(exc)
+        series = exc.series
+    except KeyboardInterrupt:
+        sys.stderr.write('\n')
+        _error('interrupted')
+        return 130
+
+    summary = summarize(series, sim.events, sim.dt, scenario.name,
+                        run_settings(scenario, args.integrator, args.param))
+    summary['status'] = status
+    summary['error'] = failure
+    if status == 'ok':
+        summary['wall_time'] = round(sim.wall_time, 3)
+    sys.stdout.write(format_summary(summary) + '\n')
+    sys.stdout.flush()
+
+    try:
+        if args.summary:
+            with open(args.summary, 'w', encoding='utf-8') as stream:
+                json.dump(summary, stream, indent=2, allow_nan=False)
+                stream.write('\n')
+            _note(args, f'{PROG}: wrote {args.summary}')
+        if args.save:
+            save_series(series, args.save)
+            _note(args, f'{PROG}: wrote {args.save}')
+        if args.plot:
+            from flexarm_ros.plotting import plot_run
+            plot_series = dict(series)
+            plot_series['yhat'] = np.asarray(series['xhat'])[:, :4] @ \
+                np.asarray(output_matrix(scenario.model)).T
+            paths = plot_run(plot_series, sim.events, args.plot, scenario.name,
+                             threshold=scenario.monitor.threshold)
+            _note(args, f'{PROG}: wrote {len(paths)} figures to {args.plot}')
+    except OSError as exc:
+        _error(f'cannot write output: {exc}')
+        return 1
+    if failure is not None:
+        _error(failure)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
