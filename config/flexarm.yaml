@@ -26,10 +26,10 @@
       kp: [3.0, 1.0]     # PD proportional gains, eq. (21)
       kd: [1.5, 1.0]     # PD derivative gains, eq. (21)
     observer:
-      field: open_loop   # vector field of the observability map: open_loop | closed_loop
+      field: closed_loop # vector field of the observability map: closed_loop (paper) | open_loop
       gamma: [6.0, 11.0, 6.0, 3.0, 2.0]   # observer gains, eq. (22)
-      eta: 1.0e-3        # Algorithm 1: DLS threshold on min eig(J^T J)
-      sigma: 1.0e-2      # Algorithm 1: DLS damping
+      eta: 0.05          # Algorithm 1: DLS threshold on min eig(J^T J) (bench/calibrate.py)
+      sigma: 3.0         # Algorithm 1: DLS damping (bench/calibrate.py)
     monitor:
       threshold: 0.05    # epsilon bar [rad^2]
       dwell: 1.5         # t_d [s]

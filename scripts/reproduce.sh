@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# Reproduce the paper's experiments A, C and D offline: create a virtual
+# environment, install flexarm_ros into it, run the three bundled scenarios and
+# write each run's summary (JSON), time series (npz) and figures into runs/.
+# Needs python3 (3.10 to 3.13, with venv) and access to PyPI.
+set -euo pipefail
+cd "$(dirname "${BASH_SOURCE[0]}")/.."
+VENV="${FLEXARM_VENV:-.venv}"
+OUT="${FLEXARM_OUT:-runs}"
+if [ ! -x "$VENV/bin/python" ]; then
+    python3 -m venv "$VENV"
+fi
+"$VENV/bin/python" -m pip install --no-input --quiet --upgrade pip
+"$VENV/bin/python" -m pip install --no-input --quiet .
+mkdir -p "$OUT"
+for scenario in nominal actuator_fault collisions; do
+    echo "=== $scenario"
+    "$VENV/bin/flexarm-sim" "$scenario" --summary "$OUT/$scenario.json" \
+        --save "$OUT/$scenario.npz" --plot "$OUT/$scenario"
+done
+echo "summaries, series and figures are in $OUT/"
