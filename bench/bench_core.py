@@ -32,7 +32,7 @@ from flexarm_ros.core.plant import Plant, plant_step
 from flexarm_ros.core.scenario import load_scenario
 from flexarm_ros.core.simulator import Simulation
 
-_PURE_SNIPPET = r'''
+_PURE_SNIPPET = r"""
 import json, sys, time
 import numpy as np
 from flexarm_ros.core.observer import observer_step, FIELDS
@@ -53,7 +53,7 @@ for i in range(n):
     plant_step(xs[i], us[i], 0.0, 1e-3, np.zeros((0, 6)), np.zeros((0, 7)), np.zeros(2), 0, p)
 t_plant = (time.perf_counter() - t0) / n
 print(json.dumps({'observer_step_s': t_obs, 'plant_step_s': t_plant}))
-'''
+"""
 
 
 def _median_loop(fn, *args, repeats=5):
@@ -158,18 +158,18 @@ def main(argv=None):
     per_step_pure = pure['observer_step_s'] + pure['plant_step_s']
     figures['real_time_factor_pure_python_estimate'] = sc.dt / per_step_pure
 
-    print(f"offline loop, {sc.name} {sc.duration:g} s at {sc.dt * 1e3:g} ms "
-          f"(observer {obs.field}):")
-    print(f"  wall time (median of {args.repeats}) {wall:.3f} s  ->  real-time factor "
+    print(f'offline loop, {sc.name} {sc.duration:g} s at {sc.dt * 1e3:g} ms '
+          f'(observer {obs.field}):')
+    print(f'  wall time (median of {args.repeats}) {wall:.3f} s  ->  real-time factor '
           f"{figures['real_time_factor']:.0f}x   (first run incl. JIT cache load {first:.2f} s)")
     print('  per step [us]          compiled loop   from Python   pure Python/numpy')
-    print(f"  observer step (RK4)    {t_obs * 1e6:13.2f}   "
+    print(f'  observer step (RK4)    {t_obs * 1e6:13.2f}   '
           f"{figures['observer_step_us_from_python']:11.2f}   "
           f"{figures['observer_step_us_pure_python']:17.1f}")
-    print(f"  plant step (RK4)       {t_plant * 1e6:13.2f}   "
+    print(f'  plant step (RK4)       {t_plant * 1e6:13.2f}   '
           f"{figures['plant_step_us_from_python']:11.2f}   "
           f"{figures['plant_step_us_pure_python']:17.1f}")
-    print(f"  pure Python/numpy loop would run at about "
+    print(f'  pure Python/numpy loop would run at about '
           f"{figures['real_time_factor_pure_python_estimate']:.2f}x real time")
     if args.json:
         with open(args.json, 'w') as stream:

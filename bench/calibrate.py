@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Sweep the observer's Algorithm 1 settings (eta, sigma) and both fields over the paper's runs.
+r"""Sweep the observer's Algorithm 1 settings (eta, sigma) and both fields over the paper's runs.
 
 For every (field, eta, sigma) the three bundled scenarios (experiments A, C, D)
 are run offline and scored against the issue's acceptance bounds:
@@ -17,7 +17,7 @@ Markdown table.
 Usage::
 
     python bench/calibrate.py [--out DIR] [--jobs N] [--quick]
-    python bench/calibrate.py --fields closed_loop --etas 0.005,0.01,0.02 \\
+    python bench/calibrate.py --fields closed_loop --etas 0.005,0.01,0.02 \
         --sigmas 0.5,1,2 --tag refine
 """
 
@@ -62,7 +62,7 @@ def _delays(summary):
 
 
 def score(results):
-    """Acceptance and distance to the paper for one (field, eta, sigma)."""
+    """Score acceptance and distance to the paper for one (field, eta, sigma)."""
     nom, flt, col = (results[s] for s in SCENARIOS)
     row = {'diverged': any(r['diverged'] for r in (nom, flt, col))}
     if row['diverged']:

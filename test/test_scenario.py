@@ -488,7 +488,7 @@ def test_dict_error_names_the_source():
 @pytest.mark.parametrize('name, items, check', [
     ('nominal', ['observer.eta=0.01'], lambda s: s.observer.eta == 0.01),
     ('nominal', ['observer.eta = 1.0e-2'], lambda s: s.observer.eta == 0.01),
-    ('nominal', ['observer.field=closed_loop'], lambda s: s.observer.field == 'closed_loop'),
+    ('nominal', ['observer.field=open_loop'], lambda s: s.observer.field == 'open_loop'),
     ('nominal', ['observer.gamma=[1, 2, 3, 4, 5]'],
      lambda s: s.observer.gamma == (1.0, 2.0, 3.0, 4.0, 5.0)),
     ('nominal', ['initial_state[0]=pi/4'], lambda s: s.x0[0] == PI / 4),

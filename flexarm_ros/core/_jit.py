@@ -1,4 +1,5 @@
-"""The JIT decorator of the numeric core.
+"""
+The JIT decorator of the numeric core.
 
 Every kernel of the core is a plain Python function on floats and small numpy
 arrays, compiled with numba's ``njit`` and cached on disk. ``NUMBA_DISABLE_JIT=1``
@@ -7,9 +8,10 @@ runs the same functions as pure Python (the benchmark measures both).
 numba's on-disk cache is keyed by each function's own source file only: a
 cached kernel that calls a kernel of another, since edited, module would keep
 the old code. The cache therefore lives in a directory named after a hash of
-the core sources that hold kernels (those importing this module), under ``$NUMBA_CACHE_DIR`` when set, else under the user's
-cache directory (``$XDG_CACHE_HOME`` or ``~/.cache``). This also keeps caching
-working when the package is installed read-only.
+the core sources that hold kernels (those importing this module), under
+``$NUMBA_CACHE_DIR`` when set, else under the user's cache directory
+(``$XDG_CACHE_HOME`` or ``~/.cache``). This also keeps caching working when the
+package is installed read-only.
 """
 
 import hashlib

@@ -1,4 +1,5 @@
-"""PD trajectory controller (17) on the clamped angles, with pluggable references (20).
+"""
+PD trajectory controller (17) on the clamped angles, with pluggable references (20).
 
 ::
 
@@ -37,7 +38,7 @@ REFERENCE_KINDS = {'sinusoid': 0, 'setpoint': 1, 'waypoints': 2}
 
 @njit
 def reference_eval(t, kind, coef, times, points):
-    """Reference ``(th_c1,d, th_c2,d, dth_c1,d, dth_c2,d)`` at time ``t``, shape (4,)."""
+    """Return the reference ``(th_c1,d, th_c2,d, dth_c1,d, dth_c2,d)`` at ``t``, shape (4,)."""
     out = np.zeros(4)
     if kind == 0:
         for i in range(2):
@@ -76,7 +77,8 @@ def pd_law(thc_hat, ref, kp, kd):
 
 
 class Reference:
-    """A reference trajectory for the clamped angles.
+    """
+    A reference trajectory for the clamped angles.
 
     Build one with :meth:`sinusoid`, :meth:`setpoint` or :meth:`waypoints`;
     call it with a time to get ``(th_d (2,), dth_d (2,))`` stacked as (4,).
@@ -95,12 +97,12 @@ class Reference:
     @classmethod
     def sinusoid(cls, amplitude=(2.0, 2.0), omega=(0.05 * math.pi, 0.1 * math.pi),
                  phase=(0.0, 0.0), offset=(0.0, 0.0)):
-        """``A sin(omega t + phase) + offset``; the defaults are the paper's (20)."""
+        """Build ``A sin(omega t + phase) + offset``; the defaults are the paper's (20)."""
         return cls('sinusoid', np.array([amplitude, omega, phase, offset], dtype=float))
 
     @classmethod
     def setpoint(cls, value):
-        """A constant set-point (2,) [rad]."""
+        """Build a constant set-point (2,) [rad]."""
         coef = np.zeros((4, 2))
         coef[0] = np.asarray(value, dtype=float)
         return cls('setpoint', coef)
@@ -122,12 +124,13 @@ class Reference:
         return REFERENCE_KINDS[self.kind], self.coef, self.times, self.points
 
     def __call__(self, t):
-        """Reference (4,) at time ``t`` [s]."""
+        """Return the reference (4,) at time ``t`` [s]."""
         return reference_eval(float(t), *self.kernel_args)
 
 
 class PDController:
-    """The PD law (17) with its reference.
+    """
+    The PD law (17) with its reference.
 
     Parameters
     ----------
@@ -135,6 +138,7 @@ class PDController:
         Diagonal gains.
     reference : Reference, optional
         Defaults to the paper's sinusoids (20).
+
     """
 
     def __init__(self, kp=(3.0, 1.0), kd=(1.5, 1.0), reference=None):
@@ -143,7 +147,7 @@ class PDController:
         self.reference = Reference.sinusoid() if reference is None else reference
 
     def command(self, t, thc_hat):
-        """Torque command (2,) and the reference (4,) it tracks at time ``t``."""
+        """Return the torque command, shape (2,), and the reference (4,) tracked at time ``t``."""
         thc_hat = np.asarray(thc_hat, dtype=float).reshape(4)
         ref = self.reference(t)
         return pd_law(thc_hat, ref, self.kp, self.kd), ref

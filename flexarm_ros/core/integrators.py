@@ -1,12 +1,14 @@
-"""Fixed-step integrators with zero-order hold of the inputs over a step.
+"""
+Fixed-step integrators with zero-order hold of the inputs over a step.
 
 The integrators are generated per right-hand side: :func:`make_stepper` turns a
 jitted field ``f(x, args, first) -> (xdot, info)`` into jitted ``rk4(x, h, args)`` and
 ``euler(x, h, args)`` steps. ``args`` is a tuple holding everything the
 zero-order hold keeps constant over the step (inputs, parameters); ``first`` is True
 at the first stage only, and ``info`` is a float the caller may log from it
-(the observer computes and reports the smallest eigenvalue of J^T J there). Generating the steppers, instead of passing
-``f`` as an argument, keeps every kernel cacheable on disk by numba.
+(the observer computes and reports the smallest eigenvalue of J^T J there).
+Generating the steppers, instead of passing ``f`` as an argument, keeps every
+kernel cacheable on disk by numba.
 """
 
 from ._jit import njit
@@ -18,7 +20,8 @@ INTEGRATORS = {'rk4': 0, 'euler': 1}
 
 
 def make_stepper(f):
-    """Return the jitted ``(rk4_step, euler_step)`` pair for the field ``f``.
+    """
+    Return the jitted ``(rk4_step, euler_step)`` pair for the field ``f``.
 
     ``rk4_step(x, h, args)`` is one classical Runge-Kutta step of size ``h``,
     ``euler_step(x, h, args)`` one explicit Euler step; both return

@@ -1,4 +1,5 @@
-"""Small dense linear algebra for the observer's 8x8 problems, written for numba.
+"""
+Small dense linear algebra for the observer's 8x8 problems, written for numba.
 
 LAPACK through numpy costs several microseconds per call on matrices this small,
 most of it wrapper overhead; these loops cost a fraction of that. Each is checked
@@ -21,7 +22,8 @@ __all__ = [
 
 @njit
 def gram(a):
-    """``a^T a`` for a square matrix, as a sum of row outer products skipping zeros.
+    """
+    ``a^T a`` for a square matrix, as a sum of row outer products skipping zeros.
 
     The observer's J_Phi has six sparse rows; skipping their zeros makes this a
     third of the dense cost. The result is symmetric by construction.
@@ -55,7 +57,8 @@ def transpose_times(a, v):
 
 @njit
 def lu_solve(a, b):
-    """Solve ``a x = b`` by Gaussian elimination with partial pivoting.
+    """
+    Solve ``a x = b`` by Gaussian elimination with partial pivoting.
 
     Returns ``(x, ok)``; ``ok`` is False when a pivot is exactly zero.
     ``a`` and ``b`` are not modified.
@@ -118,14 +121,19 @@ def _cholesky(a, shift):
 
 @njit
 def is_positive_definite(a, shift):
-    """True when the symmetric ``a - shift I`` is positive definite, i.e. ``min eig(a) > shift``."""
+    """
+    Return True if the symmetric ``a - shift I`` is positive definite.
+
+    That is, if ``min eig(a) > shift``.
+    """
     _, ok = _cholesky(a, shift)
     return ok
 
 
 @njit
 def cholesky_solve(a, b, shift):
-    """Solve ``(a - shift I) x = b`` for a symmetric positive definite left side.
+    """
+    Solve ``(a - shift I) x = b`` for a symmetric positive definite left side.
 
     Returns ``(x, ok)``; ``ok`` is False if the matrix is not positive definite.
     """
@@ -149,7 +157,8 @@ def cholesky_solve(a, b, shift):
 
 @njit
 def min_eig_symmetric(a, psd=False):
-    """Smallest eigenvalue of a symmetric matrix.
+    """
+    Smallest eigenvalue of a symmetric matrix.
 
     Householder reduction to tridiagonal form, then bisection on the Sturm
     sequence count. The bracket starts from the Gershgorin lower bound and the

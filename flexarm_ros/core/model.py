@@ -1,4 +1,5 @@
-"""Dynamic model of the Flexarm: a planar arm with a rigid link and a flexible forearm.
+"""
+Dynamic model of the Flexarm: a planar arm with a rigid link and a flexible forearm.
 
 Generalized coordinates ``q = (theta1, theta2, delta1, delta2)``, state
 ``x = (q, qdot)`` in R^8, inputs the two motor torques ``u`` [N m]. The model is
@@ -150,7 +151,8 @@ def coriolis_jacobian(q, qd, p):
 
 @njit
 def solve_mass(q, r, p):
-    """Solve ``B(q) a = r`` in closed form for one (4,) or several (4, m) right-hand sides.
+    """
+    Solve ``B(q) a = r`` in closed form for one (4,) or several (4, m) right-hand sides.
 
     B is arrowhead-shaped: rows 2 to 4 give ``a_2..4`` from ``a_1``, and row 1
     reduces to a scalar equation whose coefficient is the Schur complement
@@ -200,7 +202,8 @@ def generalized_input(u, p):
 
 @njit
 def accel(q, qd, tau, p):
-    """Generalized accelerations ``qddot = B^-1 (tau - c - K q - D qdot)``.
+    """
+    Generalized accelerations ``qddot = B^-1 (tau - c - K q - D qdot)``.
 
     Parameters
     ----------
@@ -208,6 +211,9 @@ def accel(q, qd, tau, p):
         Configuration [rad, rad, -, -] and its rate.
     tau : ndarray, shape (4,)
         Total generalized force: ``G u`` plus any external generalized force.
+    p : FlexarmParams
+        Model parameters.
+
     """
     c = coriolis(q, qd, p)
     r = np.empty(4)
@@ -220,16 +226,20 @@ def accel(q, qd, tau, p):
 
 @njit
 def accel_jacobian(q, qd, tau, dtau, p):
-    """Generalized accelerations and their Jacobian with respect to the state.
+    """
+    Generalized accelerations and their Jacobian with respect to the state.
 
     Parameters
     ----------
     q, qd : ndarray, shape (4,)
+        Configuration [rad, rad, -, -] and its rate.
     tau : ndarray, shape (4,)
         Generalized force at this state.
     dtau : ndarray, shape (4, 8)
         ``d tau / dx`` (zero for an input held constant; ``G du/dx`` for a
         state-feedback input).
+    p : FlexarmParams
+        Model parameters.
 
     Returns
     -------
@@ -237,6 +247,7 @@ def accel_jacobian(q, qd, tau, dtau, p):
     dqdd : ndarray, shape (4, 8)
         ``d qddot / dx = B^-1 (d r/dx - [dB/dq_k qddot]_k)`` with
         ``r = tau - c - K q - D qdot``.
+
     """
     qdd = accel(q, qd, tau, p)
     dcq, dcv = coriolis_jacobian(q, qd, p)
@@ -399,7 +410,8 @@ def rigid_point(thc, link, s, p):
 
 @njit
 def rigid_point_jacobian(thc, link, s, p):
-    """Jacobian (2, 2) of :func:`rigid_point` with respect to the clamped angles.
+    """
+    Jacobian (2, 2) of :func:`rigid_point` with respect to the clamped angles.
 
     This is the paper's ``J_P(theta_c)``: a force F at the point gives the extra
     joint torques ``u_ext = J_P^T F`` that add to the commanded torques.
@@ -429,13 +441,15 @@ def _vec(value, n, name):
 
 
 class FlexarmModel:
-    """The Flexarm model with its parameters, for use outside the jitted loops.
+    """
+    The Flexarm model with its parameters, for use outside the jitted loops.
 
     Parameters
     ----------
     params : FlexarmParams or dict, optional
         Model parameters; a dict is a ``model`` section (see
         ``config/flexarm.yaml``). Defaults to the package's parameter file.
+
     """
 
     n_q = 4
@@ -466,7 +480,7 @@ class FlexarmModel:
         return input_matrix(self.p)
 
     def B(self, q):
-        """Inertia matrix B(q) (4, 4)."""
+        """Return the inertia matrix B at ``q``, shape (4, 4)."""
         return mass_matrix(_vec(q, 4, 'q'), self.p)
 
     def dB(self, q):
@@ -474,11 +488,11 @@ class FlexarmModel:
         return mass_matrix_derivative(_vec(q, 4, 'q'), self.p)
 
     def c(self, q, qd):
-        """Coriolis and centrifugal vector c(q, qdot) (4,)."""
+        """Return the Coriolis and centrifugal vector c at ``(q, qdot)``, shape (4,)."""
         return coriolis(_vec(q, 4, 'q'), _vec(qd, 4, 'qd'), self.p)
 
     def h(self, x):
-        """Outputs (theta_c1, theta_c2, y_tip) (3,)."""
+        """Return the outputs (theta_c1, theta_c2, y_tip) (3,)."""
         return outputs(_vec(x, 8, 'x'), self.p)
 
     def forward_dynamics(self, x, u, tau_ext=None):

@@ -1,4 +1,5 @@
-"""Anomaly monitor (23): epsilon and the three-valued diagnosis flag.
+"""
+Anomaly monitor (23): epsilon and the three-valued diagnosis flag.
 
 ``eps = |th_c - th_c_hat|^2`` (measured minus estimated clamped angles). The flag
 ``F`` is 1 while monitoring is not active (observer transient), 2 in normal
@@ -40,7 +41,8 @@ def monitor_epsilon(thc_meas, thc_hat):
 
 @njit
 def monitor_update(state, eps, t, threshold, dwell):
-    """Update the monitor state in place with the sample ``eps`` at time ``t``; return the flag.
+    """
+    Update the monitor state in place with the sample ``eps`` at time ``t``; return the flag.
 
     The dwell is measured between samples: the switch happens at the first
     sample whose time is at least ``dwell`` after the first sample of the
@@ -66,7 +68,8 @@ def monitor_update(state, eps, t, threshold, dwell):
 
 
 class Monitor:
-    """Stateful monitor for the nodes and scripts.
+    """
+    Stateful monitor for the nodes and scripts.
 
     Parameters
     ----------
@@ -74,6 +77,7 @@ class Monitor:
         ``eps_bar`` [rad^2], > 0.
     dwell : float
         ``t_d`` [s], >= 0.
+
     """
 
     def __init__(self, threshold=0.05, dwell=1.5):

@@ -1,4 +1,5 @@
-"""The drift-observability observer of Gaz et al. (CDC 2022), eqs. (15), (18), (19).
+"""
+The drift-observability observer of Gaz et al. (CDC 2022), eqs. (15), (18), (19).
 
 ::
 
@@ -57,7 +58,8 @@ def _pd_of_state(x, ref, kp, kd, p):
 
 @njit
 def phi_jacobian(x, u, ref, field, kp, kd, p):
-    """Jacobian ``J_Phi(x)`` (8, 8) of the observability map, and ``qddot`` along the field.
+    """
+    Jacobian ``J_Phi(x)`` (8, 8) of the observability map, and ``qddot`` along the field.
 
     Parameters
     ----------
@@ -71,6 +73,9 @@ def phi_jacobian(x, u, ref, field, kp, kd, p):
         0 for ``open_loop``, 1 for ``closed_loop``.
     kp, kd : ndarray (2,)
         PD gains (used by ``closed_loop``).
+    p : FlexarmParams
+        Model parameters.
+
     """
     dtau = np.zeros((4, 8))
     if field == 1:
@@ -115,7 +120,8 @@ def phi_jacobian(x, u, ref, field, kp, kd, p):
 
 @njit
 def _solve_structured(jac, v, p):
-    """Solve ``J_Phi w = v`` using the six constant rows of ``J_Phi``.
+    """
+    Solve ``J_Phi w = v`` using the six constant rows of ``J_Phi``.
 
     The constant rows fix ``w_0 = v_0``, ``w_4 = v_1`` and give ``w_1, w_2`` in
     terms of ``w_3`` (and ``w_5, w_6`` in terms of ``w_7``); the two dense rows
@@ -171,7 +177,8 @@ def _correction(jac, jtj, v, eta, sigma, p):
 
 @njit
 def observer_rhs(xh, args, first):
-    """Observer vector field (15) with inputs held; returns ``(xhat_dot, lambda_min)``.
+    """
+    Observer vector field (15) with inputs held; returns ``(xhat_dot, lambda_min)``.
 
     ``args = (y, u, ref, field, gamma, eta, sigma, kp, kd, p)``. ``lambda_min``
     is computed only when ``first`` (else NaN); the DLS decision is exact at
@@ -209,7 +216,8 @@ _observer_rk4, _ = make_stepper(observer_rhs)
 
 @njit
 def observer_step(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p):
-    """Advance the estimate by one RK4 step with ``y``, ``u`` and ``ref`` held.
+    """
+    Advance the estimate by one RK4 step with ``y``, ``u`` and ``ref`` held.
 
     Returns ``(xhat_next, lambda_min, dls_used)`` where ``lambda_min`` is
     ``min eig(J^T J)`` at ``xhat`` (the step's first stage) and ``dls_used``
@@ -236,7 +244,8 @@ class ObserverStepInfo:
 
 
 class DriftObserver:
-    """Stateful observer (15) with explicit steps, for the nodes and for scripting.
+    """
+    Stateful observer (15) with explicit steps, for the nodes and for scripting.
 
     Parameters
     ----------
@@ -252,6 +261,7 @@ class DriftObserver:
         PD gains (the closed-loop field needs them).
     xhat0 : sequence of 8 floats, optional
         Initial estimate (default zero, as in the paper).
+
     """
 
     def __init__(self, params, field='open_loop', gamma=(6.0, 11.0, 6.0, 3.0, 2.0),
@@ -281,7 +291,8 @@ class DriftObserver:
         return clamped_angles(self.xhat, self.p)
 
     def step(self, y, u, ref, dt):
-        """Advance by ``dt`` with the measurement ``y`` (3,), command ``u`` (2,), reference (4,).
+        """
+        Advance by ``dt`` with the measurement ``y`` (3,), command ``u`` (2,), reference (4,).
 
         Returns an :class:`ObserverStepInfo`. Raises ``ValueError`` on a
         non-finite or wrongly sized input, leaving the estimate unchanged.

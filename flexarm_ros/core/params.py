@@ -1,4 +1,5 @@
-"""Parameters of the Flexarm model, PD controller, observer and monitor.
+"""
+Parameters of the Flexarm model, PD controller, observer and monitor.
 
 The numbers live in ``config/flexarm.yaml``, a ROS 2 parameter file keyed by the
 ``/**`` wildcard so that every node of the suite reads the same values. This
@@ -71,7 +72,8 @@ FlexarmParams = namedtuple('FlexarmParams', [
 
 
 def load_config(path=None):
-    """Read a Flexarm parameter file.
+    """
+    Read a Flexarm parameter file.
 
     Parameters
     ----------
@@ -84,6 +86,7 @@ def load_config(path=None):
         The ``ros__parameters`` mapping of the ``/**`` entry (or of the only
         entry), with the sections ``model``, ``controller``, ``observer`` and
         ``monitor`` as nested dicts.
+
     """
     path = DEFAULT_CONFIG if path is None else path
     try:
@@ -106,7 +109,8 @@ def load_config(path=None):
 
 
 def model_params(values=None, **overrides):
-    """Build :class:`FlexarmParams` from a ``model`` section.
+    """
+    Build :class:`FlexarmParams` from a ``model`` section.
 
     Parameters
     ----------
@@ -121,6 +125,7 @@ def model_params(values=None, **overrides):
     ParameterError
         On an unknown or missing key, a non-finite number or a value out of
         its physical range; the message names the key.
+
     """
     if values is None:
         values = load_config()['model']

@@ -1,4 +1,5 @@
-"""Actuator faults and collisions acting on the plant.
+"""
+Actuator faults and collisions acting on the plant.
 
 Faults act on the motor torques the plant receives:
 
@@ -76,7 +77,7 @@ class Fault:
         self.value = value
 
     def row(self):
-        """The fault as a table row."""
+        """Return the fault as a table row."""
         return [self.start, self.end, self.motor - 1, FAULT_MODES[self.mode], self.value, np.nan]
 
     def __repr__(self):
@@ -85,7 +86,11 @@ class Fault:
 
 
 class Collision:
-    """A planar force ``force`` [N] at fraction ``position`` of ``link`` from ``start`` to ``end``."""
+    """
+    A planar force ``force`` [N] on ``link``.
+
+    The force acts at fraction ``position`` of the link from ``start`` to ``end``.
+    """
 
     def __init__(self, link, position=1.0, force=(-1.0, -1.0), start=0.0, end=math.inf,
                  mapping='paper'):
@@ -115,7 +120,7 @@ class Collision:
         return cls(link, pos, **kwargs)
 
     def row(self):
-        """The collision as a table row."""
+        """Return the collision as a table row."""
         return [self.start, self.end, float(self.link), self.position,
                 self.force[0], self.force[1], float(MAPPINGS[self.mapping])]
 
@@ -145,7 +150,8 @@ def collision_table(collisions):
 
 @njit
 def apply_faults(u, t, table):
-    """Motor torques (2,) delivered for the command ``u`` at time ``t``.
+    """
+    Motor torques (2,) delivered for the command ``u`` at time ``t``.
 
     A ``stuck`` fault records the torque delivered when it first becomes
     active in column 5 of its row (the table is updated in place).
@@ -180,7 +186,8 @@ def active_collisions(t, table):
 
 @njit
 def collision_force(x, u_motor, table, mask, p):
-    """Total generalized force (4,) on the plant: motor torques plus active collisions.
+    """
+    Total generalized force (4,) on the plant: motor torques plus active collisions.
 
     Returns ``(tau, u_ext)``: ``tau`` the generalized force fed to the dynamics,
     ``u_ext`` (2,) the extra joint torques of the paper-mapped collisions.

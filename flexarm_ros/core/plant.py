@@ -1,4 +1,5 @@
-"""The emulated plant: the model integrated at a fixed step with perturbations.
+"""
+The emulated plant: the model integrated at a fixed step with perturbations.
 
 One plant step takes the torque command held over the step (zero-order hold),
 saturates it, passes it through the active actuator faults, adds the active
@@ -19,7 +20,7 @@ __all__ = ['Plant', 'PlantStepResult', 'perturbed_rhs', 'plant_step']
 
 @njit
 def perturbed_rhs(x, args, first):
-    """Plant field with motor torques ``u_motor`` and collisions; ``args = (u, table, mask, p)``."""
+    """Plant field with motor torques and collisions; ``args = (u_motor, table, mask, p)``."""
     u_motor, table, mask, p = args
     tau, _ = collision_force(x, u_motor, table, mask, p)
     return plant_rhs(x, tau, p), 0.0
@@ -30,7 +31,8 @@ _plant_rk4, _plant_euler = make_stepper(perturbed_rhs)
 
 @njit
 def plant_step(x, u_cmd, t, dt, faults, collisions, torque_limit, integrator, p):
-    """Advance the plant from ``t`` to ``t + dt`` under the held command ``u_cmd`` (2,).
+    """
+    Advance the plant from ``t`` to ``t + dt`` under the held command ``u_cmd`` (2,).
 
     Returns ``(x_next, u_motor, u_ext)``: the motor torques delivered after
     saturation and faults, and the paper-mapped collision joint torques at ``t``.
@@ -57,7 +59,8 @@ class PlantStepResult:
 
 
 class Plant:
-    """The Flexarm hardware emulator's physics, for the plant node and scripts.
+    """
+    The Flexarm hardware emulator's physics, for the plant node and scripts.
 
     Parameters
     ----------
@@ -69,6 +72,7 @@ class Plant:
     sensors : SensorModel, optional
     perturbations : PerturbationSet, optional
     integrator : {'rk4', 'euler'}
+
     """
 
     def __init__(self, params, x0, dt=1e-3, sensors=None, perturbations=None,
@@ -95,7 +99,8 @@ class Plant:
         return sense(self.x, float(self.sensors.noise(1)[0]), self.sensors.encoder_cpr, self.p)
 
     def step(self, u_cmd):
-        """Integrate one step under the torque command ``u_cmd`` (2,).
+        """
+        Integrate one step under the torque command ``u_cmd`` (2,).
 
         Raises ``ValueError`` for a non-finite or wrongly sized command and
         ``FloatingPointError`` if the state would become non-finite; the state

@@ -1,4 +1,5 @@
-"""Sensor and actuator models of the emulated hardware interface.
+"""
+Sensor and actuator models of the emulated hardware interface.
 
 The ``ideal`` profile reproduces the paper (exact outputs, unlimited torque); the
 ``realistic`` profile quantizes the encoders, adds Gaussian noise to the tip
@@ -28,7 +29,7 @@ PROFILES = {
 
 @njit
 def quantize(angle, cpr):
-    """Encoder reading of ``angle`` [rad] with ``cpr`` counts per revolution (0: exact)."""
+    """Quantize ``angle`` [rad] to an encoder of ``cpr`` counts per revolution (0: exact)."""
     if cpr <= 0:
         return angle
     step = 2.0 * math.pi / cpr
@@ -47,7 +48,7 @@ def saturate(u, limit):
 
 @njit
 def sense(x, tip_noise, cpr, p):
-    """Sampled outputs ``(th_c1, th_c2, y_tip)`` of the state ``x`` with the sensor model."""
+    """Sample the outputs ``(th_c1, th_c2, y_tip)`` of the state ``x`` with the sensor model."""
     y = outputs(x, p)
     y[0] = quantize(y[0], cpr)
     y[1] = quantize(y[1], cpr)
@@ -56,13 +57,15 @@ def sense(x, tip_noise, cpr, p):
 
 
 class SensorModel:
-    """A sensor/actuator profile with its noise generator.
+    """
+    A sensor/actuator profile with its noise generator.
 
     Parameters
     ----------
     profile : {'ideal', 'realistic'}
     **overrides
         Any key of :data:`PROFILES`.
+
     """
 
     def __init__(self, profile='ideal', **overrides):
@@ -91,7 +94,7 @@ class SensorModel:
         self.rng = np.random.default_rng(self.seed)
 
     def noise(self, n):
-        """The next ``n`` tip-sensor noise samples [rad]."""
+        """Return the next ``n`` tip-sensor noise samples [rad]."""
         if self.tip_noise_std == 0.0:
             return np.zeros(n)
         return self.rng.normal(0.0, self.tip_noise_std, size=n)

@@ -1,4 +1,5 @@
-"""Offline closed loop: plant, sensors, observer, PD controller and monitor in one loop.
+"""
+Offline closed loop: plant, sensors, observer, PD controller and monitor in one loop.
 
 Step ``k`` (time ``t_k = k dt``), in the order the node graph also follows:
 
@@ -46,7 +47,8 @@ def run_loop(k0, k1, dt, x, xh, mon, faults, collisions, noise, cpr, torque_limi
              integrator, ref_kind, ref_coef, ref_times, ref_points, kp, kd, field, gamma,
              eta, sigma, threshold, dwell, p, out_t, out_x, out_xh, out_y, out_u,
              out_um, out_ue, out_ref, out_eps, out_flag, out_lam, out_dls):
-    """Run steps ``k0 <= k < k1``; returns ``(x, xhat, k_stop)``, ``k_stop = k1`` on success.
+    """
+    Run steps ``k0 <= k < k1``; returns ``(x, xhat, k_stop)``, ``k_stop = k1`` on success.
 
     ``x``, ``xh`` are the states at ``t_k0``; ``mon`` and ``faults`` are updated
     in place; ``noise[k - k0]`` is the tip-sensor noise of sample ``k``.
@@ -86,7 +88,8 @@ def run_loop(k0, k1, dt, x, xh, mon, faults, collisions, noise, cpr, torque_limi
 
 
 class Simulation:
-    """One offline run of the closed loop.
+    """
+    One offline run of the closed loop.
 
     Parameters
     ----------
@@ -103,6 +106,7 @@ class Simulation:
     perturbations : PerturbationSet
     integrator : {'rk4', 'euler'}
     name : str
+
     """
 
     def __init__(self, params, x0, xhat0=None, duration=40.0, dt=1e-3, controller=None,
@@ -119,7 +123,7 @@ class Simulation:
                'eta': 1e-3, 'sigma': 1e-2}
         obs.update(observer or {})
         if obs['field'] not in FIELDS:
-            raise ValueError(f"observer.field: expected one of {sorted(FIELDS)}, "
+            raise ValueError(f'observer.field: expected one of {sorted(FIELDS)}, '
                              f"got {obs['field']!r}")
         self.observer = obs
         self.monitor = Monitor() if monitor is None else monitor
@@ -164,7 +168,8 @@ class Simulation:
         return self.perturbations.faults + self.perturbations.collisions
 
     def run(self, progress=None, chunk_seconds=1.0):
-        """Run the whole loop; returns a dict of arrays keyed as :data:`SERIES`.
+        """
+        Run the whole loop; returns a dict of arrays keyed as :data:`SERIES`.
 
         Parameters
         ----------
@@ -179,6 +184,7 @@ class Simulation:
         SimulationError
             If the state or the estimate becomes non-finite; the series up to
             that step are attached as ``exc.series``.
+
         """
         n = self.n_steps
         series = {k: np.zeros((n,) + s) for k, s in SERIES.items()}
