@@ -71,6 +71,10 @@ setup(
     entry_points={
         'console_scripts': [
             'flexarm-sim = flexarm_ros.cli.sim:main',
+            'plant = flexarm_ros.nodes.plant:main',
+            'observer = flexarm_ros.nodes.observer:main',
+            'controller = flexarm_ros.nodes.controller:main',
+            'monitor = flexarm_ros.nodes.monitor:main',
         ],
     },
 )

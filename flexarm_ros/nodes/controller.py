@@ -1,0 +1,166 @@
+"""
+``controller``: the PD trajectory controller node around :func:`pd_law`.
+
+On every ``estimated_encoders`` message (stamped ``t_k``) it evaluates the
+reference at ``t_k`` and the PD law (17) on the estimated clamped angles and
+rates, and publishes ``torque_command`` then ``reference``, both stamped
+``t_k``. Gains and reference can be retuned live.
+"""
+
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
+from sensor_msgs.msg import JointState
+
+from flexarm_ros.core.controller import pd_law, PDController, Reference, REFERENCE_KINDS
+from flexarm_ros.nodes.common import (
+    COMMAND_QOS, controller_gain_specs, FlexarmNode, joint_state, joint_values, JOINTS,
+    ns_from_stamp, ParamSpec, reference_defaults, run, SENSOR_QOS, time_from_stamp, Topics)
+
+__all__ = ['ControllerNode', 'build_reference', 'main', 'reference_specs']
+
+_WARN_THROTTLE = 1.0
+
+
+def reference_specs():
+    """Return the ``reference.*`` specs; defaults from the shared file, else the paper's."""
+    ref = reference_defaults()
+    return [
+        ParamSpec('reference.type', ref.get('type', 'sinusoid'),
+                  'Reference of the clamped angles: sinusoid (offset + amplitude sin(omega t '
+                  '+ phase)), setpoint (value) or waypoints (piecewise linear through '
+                  'positions at times)', choices=sorted(REFERENCE_KINDS)),
+        ParamSpec('reference.amplitude', ref.get('amplitude', (2.0, 2.0)),
+                  'sinusoid: amplitude per joint [rad]', length=2),
+        ParamSpec('reference.omega', ref.get('omega', (0.0, 0.0)),
+                  'sinusoid: angular frequency per joint [rad/s]', length=2),
+        ParamSpec('reference.phase', ref.get('phase', (0.0, 0.0)),
+                  'sinusoid: phase per joint [rad]', length=2),
+        ParamSpec('reference.offset', ref.get('offset', (0.0, 0.0)),
+                  'sinusoid: offset per joint [rad]', length=2),
+        ParamSpec('reference.value', ref.get('value', (0.0, 0.0)),
+                  'setpoint: desired clamped angles [rad]', length=2),
+        ParamSpec('reference.times', ref.get('times', (0.0, 1.0)),
+                  'waypoints: strictly increasing times [s]', min_length=2, lo=0.0),
+        ParamSpec('reference.positions',
+                  [v for pair in ref.get('positions', ((0.0, 0.0), (0.0, 0.0))) for v in pair],
+                  'waypoints: positions (theta_c1, theta_c2) per time, flattened [rad]',
+                  min_length=4, pairs=True),
+    ]
+
+
+def build_reference(values):
+    """
+    Build the core :class:`Reference` from ``reference.*`` parameter values.
+
+    Raises
+    ------
+    ValueError
+        If the waypoints are inconsistent (one position pair per time,
+        strictly increasing times).
+
+    """
+    kind = values['reference.type']
+    if kind == 'sinusoid':
+        return Reference.sinusoid(values['reference.amplitude'], values['reference.omega'],
+                                  values['reference.phase'], values['reference.offset'])
+    if kind == 'setpoint':
+        return Reference.setpoint(values['reference.value'])
+    times = values['reference.times']
+    positions = np.asarray(values['reference.positions'], dtype=float).reshape(-1, 2)
+    if positions.shape[0] != len(times):
+        raise ValueError(f'reference.positions: expected {len(times)} pairs (one per time), '
+                         f'got {positions.shape[0]}')
+    return Reference.waypoints(times, positions)
+
+
+class ControllerNode(FlexarmNode):
+    """
+    The PD controller (17) on the estimated clamped angles.
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`~flexarm_ros.nodes.common.FlexarmNode`.
+
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__('controller', 'controller', **kwargs)
+        self.declare_specs(controller_gain_specs() + reference_specs())
+        self.controller = self._build_controller(self.param_values)
+        self._warm_up()
+        self.torque_publisher = self.create_publisher(
+            JointState, Topics.TORQUE_COMMAND, COMMAND_QOS)
+        self.reference_publisher = self.create_publisher(
+            JointState, Topics.REFERENCE, COMMAND_QOS)
+        self.create_subscription(JointState, Topics.ESTIMATED_ENCODERS,
+                                 self.estimated_encoders_callback, SENSOR_QOS)
+        self.commands = 0
+        self.rejected = 0
+        self._last_second = -1
+        self._rejected_reported = 0
+        self.enable_parameter_validation()
+
+    @staticmethod
+    def _build_controller(values):
+        return PDController(values['controller.kp'], values['controller.kd'],
+                            build_reference(values))
+
+    def _warm_up(self):
+        """Compile the kernels before the first sample."""
+        ctrl = self.controller
+        return pd_law(np.zeros(4), ctrl.reference(0.0), ctrl.kp, ctrl.kd)
+
+    def validate_parameters(self, values, changed):
+        """Refuse gains and references the core does not accept."""
+        self._build_controller(values)
+
+    def apply_parameters(self, changed):
+        """Use the new gains and reference from the next sample on."""
+        self.controller = self._build_controller(self.param_values)
+
+    def estimated_encoders_callback(self, msg):
+        """Step 3: ``u_k = pd_law(th_c_hat_k, ref(t_k))``; publish command, then reference."""
+        try:
+            thc_hat = np.concatenate([joint_values(msg, 'position'),
+                                      joint_values(msg, 'velocity')])
+        except ValueError as exc:
+            self.rejected += 1
+            self.get_logger().warning(f'estimated_encoders message rejected: {exc}',
+                                      throttle_duration_sec=_WARN_THROTTLE)
+            return
+        stamp = msg.header.stamp
+        ctrl = self.controller
+        ref = ctrl.reference(time_from_stamp(stamp))
+        u = pd_law(thc_hat, ref, ctrl.kp, ctrl.kd)
+        self.torque_publisher.publish(joint_state(stamp, JOINTS, effort=u))
+        self.reference_publisher.publish(joint_state(stamp, JOINTS, ref[:2], ref[2:]))
+        self.commands += 1
+        second = ns_from_stamp(stamp) // 1_000_000_000
+        if second != self._last_second:
+            self._last_second = second
+            self._report(stamp)
+
+    def _report(self, stamp):
+        """Publish the controller status on ``/diagnostics`` (1 Hz of sim time)."""
+        if self.rejected > self._rejected_reported:
+            level, message = DiagnosticStatus.WARN, 'invalid estimates rejected'
+        else:
+            level, message = DiagnosticStatus.OK, 'tracking'
+        self._rejected_reported = self.rejected
+        self.publish_status(level, message, {
+            'commands': self.commands,
+            'rejected_estimates': self.rejected,
+            'reference_type': self.param_values['reference.type'],
+            'kp': [float(v) for v in self.controller.kp],
+            'kd': [float(v) for v in self.controller.kd],
+        }, stamp)
+
+
+def main(args=None):
+    """Run the controller node (``ros2 run flexarm_ros controller``)."""
+    return run(ControllerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

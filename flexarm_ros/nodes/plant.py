@@ -1,0 +1,443 @@
+"""
+``plant``: the Flexarm hardware emulator node around :class:`flexarm_ros.core.plant.Plant`.
+
+Publishes ``/clock``, the true state ``sim/state``, the sensors ``encoders``,
+``tip_deflection`` (and ``tip_deflection/stamped``, the same sample with its
+stamp) and, after each step, ``sim/applied_torque``; subscribes to
+``torque_command``.
+
+``clock_mode: lockstep`` (default) steps event-wise: sample ``k`` is published
+at sim time ``t_k = k dt``, the command stamped ``t_k`` triggers the step to
+``k + 1`` and the next sample. When no valid answer arrives within
+``step_timeout`` wall seconds the step is taken with the held command and the
+timeout is counted and reported. ``clock_mode: realtime`` steps on a wall-clock
+timer at ``1 / dt`` with the latest command (zero-order hold), counting missed
+commands and zeroing the torques after ``sensors.command_timeout``.
+
+Stepping starts when the loop is connected (:meth:`PlantNode.connected`: a
+``torque_command`` publisher, an ``encoders`` subscriber and every subscriber
+the graph knows on the plant's topics matched), or after ``start_delay`` wall
+seconds. With ``duration > 0`` the run stops after ``duration / dt`` steps
+with a ``run complete`` diagnostic; the node stays up, and a larger
+``duration`` set live resumes the same run.
+"""
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
+
+from flexarm_ros.core.integrators import INTEGRATORS
+from flexarm_ros.core.plant import Plant
+from flexarm_ros.core.scenario import MAX_DURATION
+from flexarm_ros.core.sensors import PROFILES, SensorModel
+from flexarm_ros.nodes.common import (
+    check_model, CLOCK_QOS, COMMAND_QOS, dt_spec, FlexarmNode, joint_state, joint_values,
+    JOINTS, model_specs, ns_from_stamp, ParamSpec, parse_events, run, SENSOR_QOS,
+    stamp_from_ns, stamp_ns, STATE_NAMES, steady_clock, time_from_stamp, TIP_NAME, Topics)
+
+__all__ = ['CLOCK_MODES', 'PlantNode', 'STRUCTURAL', 'main']
+
+CLOCK_MODES = ('lockstep', 'realtime')
+#: Parameters that define the run: changes are refused once stepping has started.
+STRUCTURAL = ('dt', 'initial_state', 'integrator', 'clock_mode', 'events', 'sensors.profile',
+              'sensors.seed')
+_START_POLL = 0.02
+_WARN_THROTTLE = 1.0
+
+
+def plant_specs(profile='ideal'):
+    """Scenario-dependent parameters of the plant; sensor defaults from ``profile``."""
+    prof = PROFILES[profile]
+    return [
+        ParamSpec('initial_state', [0.0] * 8,
+                  'Initial state (theta1, theta2, delta1, delta2 and their rates) '
+                  '[rad, rad, -, -, rad/s, rad/s, 1/s, 1/s]', length=8),
+        dt_spec(),
+        ParamSpec('duration', 0.0, 'Run length [s], an integer multiple of dt; 0 = forever',
+                  lo=0.0, hi=1e6),
+        ParamSpec('clock_mode', 'lockstep',
+                  'lockstep: step when the command for the sample arrives; realtime: step '
+                  'on a wall-clock timer at 1/dt with the latest command', choices=CLOCK_MODES),
+        ParamSpec('step_timeout', 1.0,
+                  'Lockstep: wall time to wait for the command of a sample before stepping '
+                  'with the held command [s]', lo=0.0, hi=MAX_DURATION, strict=True),
+        ParamSpec('start_delay', 5.0,
+                  'Wall time after which stepping starts even if torque_command has no '
+                  'publisher or encoders no subscriber [s]', lo=0.0, hi=MAX_DURATION),
+        ParamSpec('integrator', 'rk4', 'Fixed-step integrator of the plant',
+                  choices=sorted(INTEGRATORS)),
+        ParamSpec('publish_clock', True, 'Publish the simulated time on /clock'),
+        ParamSpec('events', '[]',
+                  'Faults and collisions: a YAML list of events with the schema of the '
+                  "scenario files' events section"),
+        ParamSpec('sensors.encoder_cpr', int(prof['encoder_cpr']),
+                  'Encoder counts per revolution after quadrature decoding; 0 = exact',
+                  lo=0, hi=2 ** 31 - 1),
+        ParamSpec('sensors.tip_noise_std', float(prof['tip_noise_std']),
+                  'Standard deviation of the tip-sensor noise [rad]; 0 = none',
+                  lo=0.0, hi=1.0),
+        ParamSpec('sensors.torque_limit', list(prof['torque_limit']),
+                  'Motor torque saturation per motor [N m]; 0 = none', lo=0.0, length=2),
+        ParamSpec('sensors.command_timeout', float(prof['command_timeout']),
+                  'Realtime: zero the motor torques when no command arrived for this long '
+                  '[s]; 0 = never', lo=0.0, hi=MAX_DURATION),
+        ParamSpec('sensors.seed', int(prof['seed']), 'Seed of the tip-noise generator',
+                  lo=0, hi=2 ** 31 - 1),
+    ]
+
+
+class PlantNode(FlexarmNode):
+    """
+    The emulated Flexarm: physics, sensors, actuators and the simulated clock.
+
+    Parameters
+    ----------
+    **kwargs
+        Passed to :class:`~flexarm_ros.nodes.common.FlexarmNode`.
+
+    """
+
+    def __init__(self, **kwargs):
+        super().__init__('plant', 'plant', **kwargs)
+        self.declare_specs(model_specs())
+        profile_spec = ParamSpec('sensors.profile', 'ideal',
+                                 'Sensor/actuator profile; sets the defaults of the other '
+                                 'sensors.* parameters', choices=sorted(PROFILES))
+        profile = self.declare_specs([profile_spec])['sensors.profile']
+        self.declare_specs(plant_specs(profile))
+        self.started = False
+        self.validate_parameters(self.param_values, set())  # raises on a bad override
+        self.plant = self._build_plant(self.param_values)
+        self._warm_up()
+
+        self.clock_publisher = self.create_publisher(Clock, Topics.CLOCK, CLOCK_QOS)
+        self.state_publisher = self.create_publisher(JointState, Topics.SIM_STATE, SENSOR_QOS)
+        self.encoders_publisher = self.create_publisher(
+            JointState, Topics.ENCODERS, SENSOR_QOS)
+        self.tip_publisher = self.create_publisher(Float64, Topics.TIP_DEFLECTION, SENSOR_QOS)
+        self.tip_stamped_publisher = self.create_publisher(
+            JointState, Topics.TIP_DEFLECTION_STAMPED, SENSOR_QOS)
+        self.applied_publisher = self.create_publisher(
+            JointState, Topics.APPLIED_TORQUE, COMMAND_QOS)
+        self.command_subscription = self.create_subscription(
+            JointState, Topics.TORQUE_COMMAND, self.torque_command_callback, COMMAND_QOS)
+
+        self.held = np.zeros(2)
+        self.complete = False
+        self.halted = False
+        self.timeouts = 0
+        self.rejected = 0
+        self.stale = 0
+        self.on_time = 0
+        self.missed = 0
+        self.command_timed_out = False
+        self._latest = None
+        self._await_ns = None
+        self._sent_wall = 0.0
+        self._missed_reported = 0
+        self._last_second = -1
+        self._created_wall = time.monotonic()
+        self._start_wall = None
+        self._start_k = 0
+        self._step_timer = None
+        self._start_timer = self.create_timer(_START_POLL, self.start_callback,
+                                              clock=steady_clock())
+        self.enable_parameter_validation()
+        self.get_logger().info(
+            f"{self.param_values['clock_mode']} plant ready: dt={self.plant.dt} s, "
+            f"duration={self.param_values['duration']} s; waiting for a torque_command "
+            f'publisher and an encoders subscriber (at most start_delay='
+            f"{self.param_values['start_delay']} s)")
+
+    # ------------------------------------------------------------------ parameters
+
+    def validate_parameters(self, values, changed):
+        """Refuse invalid runs, and changes of the run once stepping has started."""
+        if self.started and changed & set(STRUCTURAL):
+            names = ', '.join(sorted(changed & set(STRUCTURAL)))
+            raise ValueError(f'{names}: cannot change once the run has started '
+                             f'(k = {self.plant.k}); restart the node')
+        check_model(values)
+        dt = values['dt']
+        ratio = values['duration'] / dt
+        if abs(ratio - round(ratio)) > 1e-9 * max(ratio, 1.0):
+            raise ValueError(f"duration: {values['duration']!r} s is not an integer multiple "
+                             f'of dt = {dt!r} s')
+        if changed & set(STRUCTURAL) or not changed:
+            self._build_plant(values)
+
+    def apply_parameters(self, changed):
+        """Rebuild the physics before the start; retune live values while running."""
+        values = self.param_values
+        if changed & set(STRUCTURAL):
+            self.plant = self._build_plant(values)
+            return
+        sensors = self.plant.sensors
+        sensors.encoder_cpr = values['sensors.encoder_cpr']
+        sensors.tip_noise_std = values['sensors.tip_noise_std']
+        sensors.torque_limit = np.asarray(values['sensors.torque_limit'], dtype=float)
+        sensors.command_timeout = values['sensors.command_timeout']
+        if 'duration' in changed and self.complete and not self.halted \
+                and (self.n_steps == 0 or self.plant.k < self.n_steps):
+            self.get_logger().info(f"duration extended to {values['duration']} s: resuming")
+            self.complete = False
+            self._begin_stepping()
+        if 'step_timeout' in changed and self._step_timer is not None \
+                and values['clock_mode'] == 'lockstep':
+            self._step_timer.cancel()
+            self.destroy_timer(self._step_timer)
+            self._step_timer = self.create_timer(self._watchdog_period(),
+                                                 self.watchdog_callback, clock=steady_clock())
+
+    @staticmethod
+    def _build_plant(values):
+        sensors = SensorModel(
+            values['sensors.profile'], encoder_cpr=values['sensors.encoder_cpr'],
+            tip_noise_std=values['sensors.tip_noise_std'],
+            torque_limit=tuple(values['sensors.torque_limit']),
+            command_timeout=values['sensors.command_timeout'], seed=values['sensors.seed'])
+        return Plant(check_model(values), values['initial_state'], values['dt'], sensors,
+                     parse_events(values['events']), values['integrator'])
+
+    def _warm_up(self):
+        """Compile the kernels on a throwaway copy, so that step 0 is not late."""
+        scratch = self._build_plant(self.param_values)
+        scratch.measure()
+        scratch.step(np.zeros(2))
+
+    @property
+    def n_steps(self):
+        """Number of steps of the run, 0 when it runs forever."""
+        return int(round(self.param_values['duration'] / self.plant.dt))
+
+    # ------------------------------------------------------------------ stepping
+
+    def connected(self):
+        """
+        Whether the loop is closed: stepping may start.
+
+        ``torque_command`` has a publisher, ``encoders`` a subscriber, and every
+        endpoint the graph knows on the plant's topics is matched, so that no
+        subscriber misses sample 0.
+        """
+        command = self.command_subscription
+        if command.get_publisher_count() < 1 \
+                or self.encoders_publisher.get_subscription_count() < 1:
+            return False
+        if command.get_publisher_count() < self.count_publishers(command.topic_name):
+            return False
+        for pub in (self.encoders_publisher, self.tip_publisher, self.tip_stamped_publisher,
+                    self.state_publisher, self.applied_publisher):
+            if pub.get_subscription_count() < self.count_subscribers(pub.topic_name):
+                return False
+        return True
+
+    def start_callback(self):
+        """Start stepping once the loop is connected, or after ``start_delay``."""
+        connected = self.connected()
+        waited = time.monotonic() - self._created_wall
+        if not connected and waited < self.param_values['start_delay']:
+            return
+        self._start_timer.cancel()
+        self.destroy_timer(self._start_timer)
+        self._start_timer = None
+        if not connected:
+            self.get_logger().warning(
+                f'start_delay elapsed ({waited:.1f} s) before the loop was connected (a '
+                f'torque_command publisher, an encoders subscriber, every known subscriber '
+                f'matched): starting anyway')
+        self.started = True
+        self.get_logger().info(f"stepping started ({self.param_values['clock_mode']})")
+        self._begin_stepping()
+
+    def _begin_stepping(self):
+        self._start_wall = time.monotonic()
+        self._start_k = self.plant.k
+        if self.param_values['clock_mode'] == 'lockstep':
+            self._step_timer = self.create_timer(self._watchdog_period(),
+                                                 self.watchdog_callback, clock=steady_clock())
+        else:
+            self._last_command_wall = time.monotonic()
+            self._step_timer = self.create_timer(self.plant.dt, self.realtime_callback,
+                                                 clock=steady_clock())
+        self._publish_sample()
+
+    def _watchdog_period(self):
+        return min(max(self.param_values['step_timeout'] / 10.0, 0.001), 0.05)
+
+    def _stamp_ns(self, k):
+        return stamp_ns(k, self.plant.dt)
+
+    def _publish_sample(self):
+        """Step 1 of the loop: /clock, then ``sim/state`` and the sensors of sample k."""
+        k = self.plant.k
+        ns = self._stamp_ns(k)
+        stamp = stamp_from_ns(ns)
+        if abs(time_from_stamp(stamp) - k * self.plant.dt) >= 1e-9:
+            self.get_logger().error(
+                f'stamp of sample {k} is {time_from_stamp(stamp)!r} s, not k dt = '
+                f'{k * self.plant.dt!r} s', throttle_duration_sec=_WARN_THROTTLE)
+        if self.param_values['publish_clock']:
+            clock = Clock()
+            clock.clock = stamp
+            self.clock_publisher.publish(clock)
+        x = self.plant.x
+        self.state_publisher.publish(joint_state(stamp, STATE_NAMES, x[:4], x[4:]))
+        y = self.plant.measure()
+        self.encoders_publisher.publish(joint_state(stamp, JOINTS, y[:2]))
+        self.tip_publisher.publish(Float64(data=float(y[2])))
+        self.tip_stamped_publisher.publish(joint_state(stamp, (TIP_NAME,), y[2:3]))
+        self._await_ns = ns
+        self._sent_wall = time.monotonic()
+        second = ns // 1_000_000_000
+        if second != self._last_second:
+            self._last_second = second
+            self._report(stamp)
+
+    def _advance(self):
+        """Step 5: integrate under the held command, publish the torques, then sample k+1."""
+        k = self.plant.k
+        stamp = stamp_from_ns(self._stamp_ns(k))
+        self._await_ns = None
+        try:
+            result = self.plant.step(self.held)
+        except FloatingPointError as exc:
+            self.halted = True
+            self._stop(stamp, DiagnosticStatus.ERROR, f'plant diverged at step {k}: {exc}')
+            return
+        self.applied_publisher.publish(
+            joint_state(stamp, JOINTS, effort=result.u_motor + result.u_ext))
+        if self.n_steps and self.plant.k >= self.n_steps:
+            self._stop(stamp, DiagnosticStatus.OK, 'run complete')
+            return
+        self._publish_sample()
+
+    def _stop(self, stamp, level, message):
+        self.complete = True
+        if self._step_timer is not None:
+            self._step_timer.cancel()
+            self.destroy_timer(self._step_timer)
+            self._step_timer = None
+        self.publish_status(level, message, self._status_values(), stamp)
+        log = self.get_logger().info if level == DiagnosticStatus.OK else \
+            self.get_logger().error
+        log(f'{message}: {self.plant.k} steps, {self.timeouts} step timeouts, '
+            f'{self.rejected} rejected commands, {self.throughput:.3g} sim s per wall s')
+
+    @property
+    def throughput(self):
+        """Simulated seconds per wall second since stepping (re)started."""
+        if self._start_wall is None:
+            return 0.0
+        wall = time.monotonic() - self._start_wall
+        return (self.plant.k - self._start_k) * self.plant.dt / wall if wall > 0 else 0.0
+
+    def torque_command_callback(self, msg):
+        """Step 5 trigger: validate the command; in lockstep, the one for t_k steps."""
+        try:
+            u = joint_values(msg, 'effort')
+        except ValueError as exc:
+            self.rejected += 1
+            self.get_logger().warning(f'torque command rejected ({exc}); holding the last '
+                                      f'valid command', throttle_duration_sec=_WARN_THROTTLE)
+            return
+        ns = ns_from_stamp(msg.header.stamp)
+        if self.param_values['clock_mode'] == 'realtime':
+            if self._latest is None or ns >= self._latest[1]:
+                self._latest = (u, ns)
+                self._last_command_wall = time.monotonic()
+            return
+        if self._await_ns is None or ns != self._await_ns:
+            self.stale += 1
+            return
+        self.held = u
+        self._advance()
+
+    def watchdog_callback(self):
+        """Lockstep: step with the held command when the answer is ``step_timeout`` late."""
+        if self._await_ns is None:
+            return
+        waited = time.monotonic() - self._sent_wall
+        if waited < self.param_values['step_timeout']:
+            return
+        self.timeouts += 1
+        k = self.plant.k
+        self.get_logger().warning(
+            f'no valid torque command for sample {k} within {waited:.3f} s: stepping with '
+            f'the held command ({self.timeouts} timeouts)', throttle_duration_sec=_WARN_THROTTLE)
+        self.publish_status(DiagnosticStatus.WARN, 'step timeout', self._status_values(),
+                            stamp_from_ns(self._stamp_ns(k)))
+        self._advance()
+
+    def realtime_callback(self):
+        """Realtime: step with the latest command (zero-order hold) every dt of wall time."""
+        if self._await_ns is None:
+            return
+        k = self.plant.k
+        now = time.monotonic()
+        latest = self._latest
+        recent = (self._stamp_ns(k), self._stamp_ns(k - 1) if k > 0 else None)
+        if latest is not None and latest[1] in recent:
+            self.on_time += 1
+        else:
+            self.missed += 1
+        limit = self.plant.sensors.command_timeout
+        stamp = stamp_from_ns(self._stamp_ns(k))
+        if limit > 0.0 and now - self._last_command_wall > limit:
+            self.held = np.zeros(2)
+            if not self.command_timed_out:
+                self.command_timed_out = True
+                self.get_logger().error(f'no torque command for {limit} s: motors at zero '
+                                        f'torque')
+                self.publish_status(DiagnosticStatus.ERROR,
+                                    'command timeout: motors at zero torque',
+                                    self._status_values(), stamp)
+        else:
+            if latest is not None:
+                self.held = latest[0]
+            if self.command_timed_out:
+                self.command_timed_out = False
+                self.get_logger().info('torque commands resumed')
+                self.publish_status(DiagnosticStatus.OK, 'commands resumed',
+                                    self._status_values(), stamp)
+        self._advance()
+
+    # ------------------------------------------------------------------ diagnostics
+
+    def _status_values(self):
+        return {
+            'clock_mode': self.param_values['clock_mode'],
+            'k': self.plant.k,
+            't': self.plant.k * self.plant.dt,
+            'step_timeouts': self.timeouts,
+            'rejected_commands': self.rejected,
+            'stale_commands': self.stale,
+            'commands_on_time': self.on_time,
+            'commands_missed': self.missed,
+            'command_timeout_active': self.command_timed_out,
+            'sim_seconds_per_wall_second': self.throughput,
+        }
+
+    def _report(self, stamp):
+        """Diagnostics at 1 Hz of sim time."""
+        if self.command_timed_out:
+            level, message = DiagnosticStatus.ERROR, 'command timeout: motors at zero torque'
+        elif self.missed > self._missed_reported:
+            level, message = DiagnosticStatus.WARN, 'late or missing torque commands'
+        else:
+            level, message = DiagnosticStatus.OK, 'running'
+        self._missed_reported = self.missed
+        self.publish_status(level, message, self._status_values(), stamp)
+
+
+def main(args=None):
+    """Run the plant node (``ros2 run flexarm_ros plant``)."""
+    return run(PlantNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

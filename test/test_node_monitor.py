@@ -1,0 +1,207 @@
+"""Tests of the monitor node alone, and of a node executable's process life cycle."""
+
+import itertools
+import math
+import os
+import signal
+import subprocess
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
+import pytest
+from rcl_interfaces.msg import ParameterType
+from rclpy.parameter import Parameter
+from rclpy.qos import ReliabilityPolicy
+from ros_helpers import Recorder, RosHarness, wait_for
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, UInt8
+
+from flexarm_ros.core.monitor import Monitor
+from flexarm_ros.nodes.common import (
+    COMMAND_QOS, DIAGNOSTICS_QOS, joint_state, JOINTS, SENSOR_QOS, stamp_from_ns, stamp_ns)
+from flexarm_ros.nodes.monitor import MonitorNode
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DT = 1e-3
+_names = itertools.count()
+
+
+@pytest.fixture(scope='module')
+def ros():
+    harness = RosHarness()
+    yield harness
+    harness.shutdown()
+
+
+@pytest.fixture
+def ns():
+    return f'/monitor_test_{next(_names)}'
+
+
+@pytest.fixture
+def cleanup(ros):
+    before = list(ros.nodes)
+    yield
+    for node in [n for n in ros.nodes if n not in before]:
+        ros.remove(node)
+    ros.check()
+
+
+def _setup(ros, ns, **params):
+    rec = ros.add(Recorder(ros.context, {
+        'eps': (Float64, 'monitor/epsilon', COMMAND_QOS),
+        'flag': (UInt8, 'monitor/flag', COMMAND_QOS),
+        'diag': (DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS),
+    }, name='feeder', namespace=ns))
+    rec.measured = rec.create_publisher(JointState, 'encoders', SENSOR_QOS)
+    rec.estimated = rec.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
+    overrides = [Parameter(name, value=value) for name, value in params.items()]
+    mon = ros.add(MonitorNode(context=ros.context, namespace=ns, parameter_overrides=overrides))
+    for pub in (rec.measured, rec.estimated):
+        wait_for(lambda: pub.get_subscription_count() > 0, 5.0, pub.topic_name)
+    for key in ('eps', 'flag'):
+        wait_for(lambda: rec.subscriptions_by_key[key].get_publisher_count() > 0, 5.0, key)
+    return rec, mon
+
+
+def _statuses(rec, mon):
+    return [s for m in rec.get('diag') for s in m.status if s.name == mon.status_name]
+
+
+def test_descriptors_and_qos(ros, ns, cleanup):
+    rec, mon = _setup(ros, ns)
+    client = ros.parameter_client(rec, mon)
+    desc = {d.name: d for d in ros.result(client.describe_parameters(
+        ['monitor.threshold', 'monitor.dwell'])).descriptors}
+    assert desc['monitor.threshold'].type == ParameterType.PARAMETER_DOUBLE
+    assert desc['monitor.threshold'].floating_point_range[0].from_value == 0.0
+    assert '> 0' in desc['monitor.threshold'].additional_constraints
+    assert desc['monitor.dwell'].floating_point_range[0].from_value == 0.0
+    assert not desc['monitor.dwell'].read_only
+    assert mon.get_parameter('monitor.dwell').value == 1.5
+    for topic in ('monitor/epsilon', 'monitor/flag'):
+        found = wait_for(lambda: [i for i in rec.get_publishers_info_by_topic(f'{ns}/{topic}')
+                                  if i.node_name == 'monitor'], 5.0, topic)
+        assert found[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE
+    for topic in ('encoders', 'estimated_encoders'):
+        found = wait_for(lambda: [i for i in rec.get_subscriptions_info_by_topic(
+            f'{ns}/{topic}') if i.node_name == 'monitor'], 5.0, topic)
+        assert found[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+
+
+def test_pairs_by_stamp_and_diagnostic_levels(ros, ns, cleanup):
+    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003})
+    rng = np.random.default_rng(1)
+    measured = rng.normal(0.0, 0.5, size=(12, 2))
+    offsets = [0.2, 0.01, 0.02, 0.0, 0.05, 0.03, 0.2, 0.3, 0.2, 0.25, 0.2, 0.2]
+    estimated = measured + np.array(offsets)[:, None] * np.array([1.0, 0.5])
+    core = Monitor(0.01, 0.003)
+    expected = [core.update(m, e, k * DT) for k, (m, e) in enumerate(zip(measured, estimated))]
+
+    def stamp(k):
+        return stamp_from_ns(stamp_ns(k, DT))
+
+    # in bursts of 3 (the sensor-data QoS keeps the last 5 samples): samples 0-5 with
+    # the encoders first, 6-11 with the estimates first
+    for first in range(0, 12, 3):
+        burst = range(first, first + 3)
+        for k in burst:
+            if first < 6:
+                rec.measured.publish(joint_state(stamp(k), JOINTS, measured[k]))
+        for k in burst:
+            if first < 6:
+                rec.estimated.publish(joint_state(stamp(k), JOINTS, estimated[k], [0.0, 0.0]))
+            else:
+                rec.estimated.publish(
+                    joint_state(stamp(k), ('joint2', 'joint1'), estimated[k][::-1]))
+        for k in burst:
+            if first >= 6:
+                rec.measured.publish(joint_state(stamp(k), JOINTS, measured[k]))
+        wait_for(lambda: rec.count('flag') == first + 3, 5.0, f'{first + 3} flags')
+    assert [m.data for m in rec.get('eps')] == [e for e, _ in expected]
+    assert [m.data for m in rec.get('flag')] == [f for _, f in expected]
+    assert [f for _, f in expected] == [1, 1, 1, 1, 2, 2, 2, 2, 2, 3, 3, 3]
+    # a repeated old pair is stale, not a new sample
+    rec.measured.publish(joint_state(stamp(3), JOINTS, measured[3]))
+    rec.estimated.publish(joint_state(stamp(3), JOINTS, estimated[3]))
+    wait_for(lambda: mon.stale == 2, 5.0, 'the stale samples')
+    assert mon.samples == 12
+
+    statuses = wait_for(lambda: _statuses(rec, mon) if len(_statuses(rec, mon)) == 3 else None,
+                        5.0, 'three monitor statuses')
+    assert [(s.level, s.message) for s in statuses] == [
+        (DiagnosticStatus.WARN, 'monitor not active'),
+        (DiagnosticStatus.OK, 'normal operation'),
+        (DiagnosticStatus.ERROR, 'anomaly detected'),
+    ]
+    values = {kv.key: kv.value for kv in statuses[2].values}
+    assert float(values['threshold']) == 0.01 and float(values['dwell']) == 0.003
+    assert float(values['epsilon']) == pytest.approx(expected[9][0], rel=1e-5)
+    assert values['flag'] == '3'
+
+
+@pytest.mark.parametrize('name, value, reason', [
+    ('monitor.threshold', 0.0, 'monitor.threshold: must be > 0'),
+    ('monitor.threshold', -1.0, 'monitor.threshold'),
+    ('monitor.threshold', math.nan, 'monitor.threshold'),
+    ('monitor.dwell', -0.5, 'monitor.dwell'),
+])
+def test_invalid_parameter_updates_refused(ros, ns, cleanup, name, value, reason):
+    rec, mon = _setup(ros, ns)
+    client = ros.parameter_client(rec, mon)
+    before = mon.get_parameter(name).value
+    result = ros.result(client.set_parameters([Parameter(name, value=value)])).results[0]
+    assert not result.successful
+    assert reason in result.reason, result.reason
+    assert mon.get_parameter(name).value == before
+    assert (mon.monitor.threshold, mon.monitor.dwell) == (0.05, 1.5)
+
+
+def test_live_threshold_change(ros, ns, cleanup):
+    rec, mon = _setup(ros, ns)
+    client = ros.parameter_client(rec, mon)
+    result = ros.result(client.set_parameters([
+        Parameter('monitor.threshold', value=0.2), Parameter('monitor.dwell', value=0.0)]))
+    assert all(r.successful for r in result.results)
+    assert (mon.monitor.threshold, mon.monitor.dwell) == (0.2, 0.0)
+    rec.measured.publish(joint_state(stamp_from_ns(0), JOINTS, [0.1, 0.1]))
+    rec.estimated.publish(joint_state(stamp_from_ns(0), JOINTS, [0.2, 0.1]))
+    wait_for(lambda: rec.count('flag') == 1, 5.0, 'the flag')
+    assert rec.get('flag')[0].data == 2  # eps = 0.01 < 0.2 with no dwell
+
+
+def _executable(*ros_args):
+    env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get('PYTHONPATH', ''))
+    return subprocess.Popen(
+        [sys.executable, '-m', 'flexarm_ros.nodes.monitor', '--ros-args', *ros_args],
+        cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def test_executable_stops_cleanly_on_sigint(ros, cleanup):
+    proc = _executable('-r', '__ns:=/sigint_test')
+    try:
+        probe = ros.node('probe')
+        wait_for(lambda: ('monitor', '/sigint_test') in probe.get_node_names_and_namespaces()
+                 or proc.poll() is not None, 60.0, 'the monitor process')
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=20.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert 'Traceback' not in err, err
+
+
+def test_executable_refuses_invalid_parameters(ros):
+    proc = _executable('-r', '__ns:=/invalid_test', '-p', 'monitor.threshold:=-1.0')
+    try:
+        _, err = proc.communicate(timeout=60.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 1
+    assert 'invalid parameters' in err and 'monitor.threshold' in err
