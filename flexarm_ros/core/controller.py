@@ -39,7 +39,16 @@ REFERENCE_KINDS = {'sinusoid': 0, 'setpoint': 1, 'waypoints': 2}
 @njit
 def reference_eval(t, kind, coef, times, points):
     """Return the reference ``(th_c1,d, th_c2,d, dth_c1,d, dth_c2,d)`` at ``t``, shape (4,)."""
-    out = np.zeros(4)
+    out = np.empty(4)
+    _reference_eval_into(t, kind, coef, times, points, out)
+    return out
+
+
+@njit
+def _reference_eval_into(t, kind, coef, times, points, out):
+    """:func:`reference_eval` written into ``out`` (4,)."""
+    for i in range(4):
+        out[i] = 0.0
     if kind == 0:
         for i in range(2):
             arg = coef[1, i] * t + coef[2, i]
@@ -64,16 +73,21 @@ def reference_eval(t, kind, coef, times, points):
                 slope = (points[k + 1, i] - points[k, i]) / span
                 out[i] = points[k, i] + a * (points[k + 1, i] - points[k, i])
                 out[2 + i] = slope
-    return out
 
 
 @njit
 def pd_law(thc_hat, ref, kp, kd):
     """PD torque (17) from the estimated clamped angles and rates ``thc_hat`` (4,)."""
     u = np.empty(2)
+    _pd_law_into(thc_hat, ref, kp, kd, u)
+    return u
+
+
+@njit
+def _pd_law_into(thc_hat, ref, kp, kd, u):
+    """:func:`pd_law` written into ``u`` (2,)."""
     for i in range(2):
         u[i] = kp[i] * (ref[i] - thc_hat[i]) + kd[i] * (ref[2 + i] - thc_hat[2 + i])
-    return u
 
 
 class Reference:

@@ -215,13 +215,68 @@ def accel(q, qd, tau, p):
         Model parameters.
 
     """
-    c = coriolis(q, qd, p)
-    r = np.empty(4)
-    r[0] = tau[0] - c[0]
-    r[1] = tau[1] - c[1]
-    r[2] = tau[2] - c[2] - p.k1 * q[2] - p.d1 * qd[2]
-    r[3] = tau[3] - c[3] - p.k2 * q[3] - p.d2 * qd[3]
-    return solve_mass(q, r, p)
+    c2 = math.cos(q[1])
+    s2 = math.sin(q[1])
+    hd = p.h1 * q[2] + p.h2 * q[3]
+    b12, b13, b14, g, s = _mass_terms(hd, c2, s2, p)
+    qdd0, qdd1, qdd2, qdd3 = _accel_terms(q[2], q[3], qd[0], qd[1], qd[2], qd[3], tau[0],
+                                          tau[1], tau[2], tau[3], hd, c2, s2, b12, b13, b14,
+                                          g, s, p)
+    out = np.empty(4)
+    out[0] = qdd0
+    out[1] = qdd1
+    out[2] = qdd2
+    out[3] = qdd3
+    return out
+
+
+@njit
+def _mass_terms(hd, c2, s2, p):
+    """
+    Entries of B needed by its closed-form solve: ``(b12, b13, b14, g, s)``.
+
+    ``g = b12 / J2`` and ``s`` is the Schur complement of :func:`solve_mass`;
+    ``c2, s2`` are ``cos, sin`` of ``theta2`` and ``hd = h1 delta1 + h2 delta2``.
+    Same operations as :func:`solve_mass`, so the results agree to the bit.
+    """
+    b11 = p.J1 + p.J2 + 2.0 * p.h3 * c2 - 2.0 * hd * s2
+    b12 = p.J2 + p.h3 * c2 - hd * s2
+    b13 = p.h1 * c2
+    b14 = p.h2 * c2
+    g = b12 / p.J2
+    s = b11 - b12 * g - b13 * b13 - b14 * b14
+    return b12, b13, b14, g, s
+
+
+@njit
+def _solve_mass_terms(r0, r1, r2, r3, b12, b13, b14, g, s, p):
+    """Solve ``B a = r`` for one right-hand side given :func:`_mass_terms`; ``a`` as 4 floats."""
+    a1 = (r0 - g * r1 - b13 * r2 - b14 * r3) / s
+    return a1, (r1 - b12 * a1) / p.J2, r2 - b13 * a1, r3 - b14 * a1
+
+
+@njit
+def _accel_terms(q2, q3, w1, w2, v2, v3, tau0, tau1, tau2, tau3, hd, c2, s2, b12, b13, b14,
+                 g, s, p):
+    """
+    :func:`accel` on scalars, allocation-free: returns ``qddot`` as 4 floats.
+
+    Takes ``delta1, delta2``, the rates ``qdot``, ``tau``, ``hd = h1 delta1 +
+    h2 delta2``, ``cos, sin`` of ``theta2`` and :func:`_mass_terms`. The
+    operations are those of :func:`coriolis` and :func:`solve_mass`, in the
+    same order, so the result agrees with the array path to the bit.
+    """
+    a = p.h3 * s2 + hd * c2
+    pd = p.h1 * v2 + p.h2 * v3
+    cor0 = -(2.0 * w1 * w2 + w2 * w2) * a - 2.0 * (w1 + w2) * pd * s2
+    cor1 = w1 * w1 * a
+    cor2 = w1 * w1 * p.h1 * s2
+    cor3 = w1 * w1 * p.h2 * s2
+    r0 = tau0 - cor0
+    r1 = tau1 - cor1
+    r2 = tau2 - cor2 - p.k1 * q2 - p.d1 * v2
+    r3 = tau3 - cor3 - p.k2 * q3 - p.d2 * v3
+    return _solve_mass_terms(r0, r1, r2, r3, b12, b13, b14, g, s, p)
 
 
 @njit
@@ -305,21 +360,33 @@ def output_matrix(p):
 def outputs(x, p):
     """Measured outputs ``y = h(x) = (theta_c1, theta_c2, y_tip)`` [rad], eqs. (4)-(5)."""
     y = np.empty(3)
+    _outputs_into(x, p, y)
+    return y
+
+
+@njit
+def _outputs_into(x, p, y):
+    """:func:`outputs` written into ``y`` (3,)."""
     y[0] = x[0]
     y[1] = x[1] + p.dphi10 * x[2] + p.dphi20 * x[3]
     y[2] = (p.phi1e / p.l2 - p.dphi10) * x[2] + (p.phi2e / p.l2 - p.dphi20) * x[3]
-    return y
 
 
 @njit
 def clamped_angles(x, p):
     """Clamped angles and rates ``(theta_c1, theta_c2, dtheta_c1, dtheta_c2)``, eq. (16)."""
     out = np.empty(4)
+    _clamped_angles_into(x, p, out)
+    return out
+
+
+@njit
+def _clamped_angles_into(x, p, out):
+    """:func:`clamped_angles` written into ``out`` (4,)."""
     out[0] = x[0]
     out[1] = x[1] + p.dphi10 * x[2] + p.dphi20 * x[3]
     out[2] = x[4]
     out[3] = x[5] + p.dphi10 * x[6] + p.dphi20 * x[7]
-    return out
 
 
 @njit

@@ -26,12 +26,13 @@ a Cholesky factorization of ``J^T J - eta I`` at every stage; the observer
 reports ``lambda_min`` itself at the first stage of each step.
 """
 
+import math
+
 import numpy as np
 
 from ._jit import njit
-from .integrators import make_stepper
-from .linalg import cholesky_solve, gram, is_positive_definite, min_eig_symmetric, transpose_times
-from .model import accel_jacobian, clamped_angles, generalized_input, outputs
+from .linalg import _cholesky_into, _cholesky_solve_into, _min_eig_gram8_inplace
+from .model import _accel_terms, _mass_terms, _solve_mass_terms, clamped_angles, outputs
 
 __all__ = [
     'DriftObserver',
@@ -47,13 +48,145 @@ FIELDS = {'open_loop': 0, 'closed_loop': 1}
 
 
 @njit
-def _pd_of_state(x, ref, kp, kd, p):
-    """PD torque (17) at state ``x`` for the reference ``ref = (th_d, dth_d)``."""
-    thc = clamped_angles(x, p)
-    u = np.empty(2)
-    u[0] = kp[0] * (ref[0] - thc[0]) + kd[0] * (ref[2] - thc[2])
-    u[1] = kp[1] * (ref[1] - thc[1]) + kd[1] * (ref[3] - thc[3])
-    return u
+def _input_jacobian_into(dtau, field, kp, kd, p):
+    """
+    Write ``d tau / dx`` (4, 8) of the field's input into ``dtau``.
+
+    Zero for ``open_loop``; ``G du/dx`` of the PD law (17) for ``closed_loop``,
+    with ``du/dx = -(kp_i C_i, kd_i C_i)``, ``C_1 = (1, 0, 0, 0)`` and
+    ``C_2 = (0, 1, dphi10, dphi20)``.
+    """
+    for i in range(4):
+        for k in range(8):
+            dtau[i, k] = 0.0
+    if field == 1:
+        dtau[0, 0] = -kp[0]
+        dtau[0, 4] = -kd[0]
+        for j in range(1, 4):
+            cj = 1.0 if j == 1 else (p.dphi10 if j == 2 else p.dphi20)
+            dtau[1, j] = -kp[1] * cj
+            dtau[1, 4 + j] = -kd[1] * cj
+            dtau[2, j] = p.dphi10 * dtau[1, j]
+            dtau[2, 4 + j] = p.dphi10 * dtau[1, 4 + j]
+            dtau[3, j] = p.dphi20 * dtau[1, j]
+            dtau[3, 4 + j] = p.dphi20 * dtau[1, 4 + j]
+
+
+@njit
+def _constant_rows_into(jac, p):
+    """Write the six constant rows of ``J_Phi`` (and zeros in the two others) into ``jac``."""
+    cy1 = p.phi1e / p.l2 - p.dphi10
+    cy2 = p.phi2e / p.l2 - p.dphi20
+    for i in range(8):
+        for k in range(8):
+            jac[i, k] = 0.0
+    jac[0, 0] = 1.0
+    jac[1, 4] = 1.0
+    jac[3, 1] = 1.0
+    jac[3, 2] = p.dphi10
+    jac[3, 3] = p.dphi20
+    jac[4, 5] = 1.0
+    jac[4, 6] = p.dphi10
+    jac[4, 7] = p.dphi20
+    jac[6, 2] = cy1
+    jac[6, 3] = cy2
+    jac[7, 6] = cy1
+    jac[7, 7] = cy2
+
+
+@njit(inline='always')
+def _phi_rows_into(x, u, ref, field, kp, kd, p, dtau, rhs, jac):
+    """
+    Compute the two state-dependent rows of ``J_Phi`` and ``qddot`` along the field, fused.
+
+    Writes rows 2 (``C_1 d qddot/dx``) and 5 (``C_2 d qddot/dx``) of ``jac``;
+    returns ``qddot`` as 4 floats. ``dtau`` is :func:`_input_jacobian_into`'s
+    matrix, ``rhs`` (4, 8) scratch. The trigonometric functions, ``B``, ``c``
+    and their derivatives are evaluated once, as scalars, with the operations
+    of :func:`~flexarm_ros.core.model.accel_jacobian` in the same order: the
+    result agrees with :func:`phi_jacobian`'s reference path to the bit.
+    """
+    q2 = x[2]
+    q3 = x[3]
+    w1 = x[4]
+    w2 = x[5]
+    v2 = x[6]
+    v3 = x[7]
+    if field == 1:
+        thc1 = x[1] + p.dphi10 * x[2] + p.dphi20 * x[3]
+        thc3 = x[5] + p.dphi10 * x[6] + p.dphi20 * x[7]
+        u0 = kp[0] * (ref[0] - x[0]) + kd[0] * (ref[2] - x[4])
+        u1 = kp[1] * (ref[1] - thc1) + kd[1] * (ref[3] - thc3)
+    else:
+        u0 = u[0]
+        u1 = u[1]
+    c2 = math.cos(x[1])
+    s2 = math.sin(x[1])
+    hd = p.h1 * q2 + p.h2 * q3
+    b12, b13, b14, g, s = _mass_terms(hd, c2, s2, p)
+    qdd0, qdd1, qdd2, qdd3 = _accel_terms(q2, q3, w1, w2, v2, v3, u0, u1, p.dphi10 * u1,
+                                          p.dphi20 * u1, hd, c2, s2, b12, b13, b14, g, s, p)
+    # d c / dq and d c / dqdot (model.coriolis_jacobian)
+    a = p.h3 * s2 + hd * c2
+    da2 = p.h3 * c2 - hd * s2
+    pd = p.h1 * v2 + p.h2 * v3
+    m = 2.0 * w1 * w2 + w2 * w2
+    w1s = w1 * w1
+    dq01 = -m * da2 - 2.0 * (w1 + w2) * pd * c2
+    dq02 = -m * p.h1 * c2
+    dq03 = -m * p.h2 * c2
+    dq11 = w1s * da2
+    dq12 = w1s * p.h1 * c2
+    dq13 = w1s * p.h2 * c2
+    dq21 = w1s * p.h1 * c2
+    dq31 = w1s * p.h2 * c2
+    dv00 = -2.0 * w2 * a - 2.0 * pd * s2
+    dv01 = -2.0 * (w1 + w2) * a - 2.0 * pd * s2
+    dv02 = -2.0 * (w1 + w2) * p.h1 * s2
+    dv03 = -2.0 * (w1 + w2) * p.h2 * s2
+    dv10 = 2.0 * w1 * a
+    dv20 = 2.0 * w1 * p.h1 * s2
+    dv30 = 2.0 * w1 * p.h2 * s2
+    # dB/dq_k qddot (only theta2, delta1, delta2 enter B)
+    ab = -p.h3 * s2 - hd * c2
+    bq01 = 2.0 * ab * qdd0 + ab * qdd1 - p.h1 * s2 * qdd2 - p.h2 * s2 * qdd3
+    bq11 = ab * qdd0
+    bq21 = -p.h1 * s2 * qdd0
+    bq31 = -p.h2 * s2 * qdd0
+    bq02 = -p.h1 * s2 * (2.0 * qdd0 + qdd1)
+    bq12 = -p.h1 * s2 * qdd0
+    bq03 = -p.h2 * s2 * (2.0 * qdd0 + qdd1)
+    bq13 = -p.h2 * s2 * qdd0
+    # d r / dx = d tau/dx - d c/dx - [dB/dq_k qddot]_k - (K, D); the entries of
+    # d c/dx and of the dB term left out are exact zeros
+    for i in range(4):
+        for k in range(8):
+            rhs[i, k] = dtau[i, k]
+    rhs[0, 1] = rhs[0, 1] - dq01 - bq01
+    rhs[0, 2] = rhs[0, 2] - dq02 - bq02
+    rhs[0, 3] = rhs[0, 3] - dq03 - bq03
+    rhs[1, 1] = rhs[1, 1] - dq11 - bq11
+    rhs[1, 2] = rhs[1, 2] - dq12 - bq12
+    rhs[1, 3] = rhs[1, 3] - dq13 - bq13
+    rhs[2, 1] = rhs[2, 1] - dq21 - bq21
+    rhs[3, 1] = rhs[3, 1] - dq31 - bq31
+    rhs[0, 4] -= dv00
+    rhs[0, 5] -= dv01
+    rhs[0, 6] -= dv02
+    rhs[0, 7] -= dv03
+    rhs[1, 4] -= dv10
+    rhs[2, 4] -= dv20
+    rhs[3, 4] -= dv30
+    rhs[2, 2] -= p.k1
+    rhs[3, 3] -= p.k2
+    rhs[2, 6] -= p.d1
+    rhs[3, 7] -= p.d2
+    for k in range(8):
+        a0, a1, a2, a3 = _solve_mass_terms(rhs[0, k], rhs[1, k], rhs[2, k], rhs[3, k], b12,
+                                           b13, b14, g, s, p)
+        jac[2, k] = a0
+        jac[5, k] = a1 + p.dphi10 * a2 + p.dphi20 * a3
+    return qdd0, qdd1, qdd2, qdd3
 
 
 @njit
@@ -77,68 +210,42 @@ def phi_jacobian(x, u, ref, field, kp, kd, p):
         Model parameters.
 
     """
-    dtau = np.zeros((4, 8))
-    if field == 1:
-        ue = _pd_of_state(x, ref, kp, kd, p)
-        # du/dx: -kp_i C_i on q, -kd_i C_i on qdot, C_1 = e1, C_2 = (0, 1, dphi10, dphi20)
-        # d tau / dx = G du/dx, du/dx = -(kp_i C_i, kd_i C_i) with
-        # C_1 = (1, 0, 0, 0), C_2 = (0, 1, dphi10, dphi20)
-        dtau[0, 0] = -kp[0]
-        dtau[0, 4] = -kd[0]
-        for j in range(1, 4):
-            cj = 1.0 if j == 1 else (p.dphi10 if j == 2 else p.dphi20)
-            dtau[1, j] = -kp[1] * cj
-            dtau[1, 4 + j] = -kd[1] * cj
-            dtau[2, j] = p.dphi10 * dtau[1, j]
-            dtau[2, 4 + j] = p.dphi10 * dtau[1, 4 + j]
-            dtau[3, j] = p.dphi20 * dtau[1, j]
-            dtau[3, 4 + j] = p.dphi20 * dtau[1, 4 + j]
-    else:
-        ue = u
-    tau = generalized_input(ue, p)
-    qdd, dqdd = accel_jacobian(x[:4], x[4:], tau, dtau, p)
-    cy1 = p.phi1e / p.l2 - p.dphi10
-    cy2 = p.phi2e / p.l2 - p.dphi20
-    jac = np.zeros((8, 8))
-    jac[0, 0] = 1.0
-    jac[1, 4] = 1.0
-    jac[3, 1] = 1.0
-    jac[3, 2] = p.dphi10
-    jac[3, 3] = p.dphi20
-    jac[4, 5] = 1.0
-    jac[4, 6] = p.dphi10
-    jac[4, 7] = p.dphi20
-    jac[6, 2] = cy1
-    jac[6, 3] = cy2
-    jac[7, 6] = cy1
-    jac[7, 7] = cy2
-    for k in range(8):
-        jac[2, k] = dqdd[0, k]
-        jac[5, k] = dqdd[1, k] + p.dphi10 * dqdd[2, k] + p.dphi20 * dqdd[3, k]
+    rows = np.empty((8, 8))
+    dtau = rows[:4]
+    _input_jacobian_into(dtau, field, kp, kd, p)
+    jac = np.empty((8, 8))
+    _constant_rows_into(jac, p)
+    qdd0, qdd1, qdd2, qdd3 = _phi_rows_into(x, u, ref, field, kp, kd, p, dtau, rows[4:], jac)
+    qdd = np.empty(4)
+    qdd[0] = qdd0
+    qdd[1] = qdd1
+    qdd[2] = qdd2
+    qdd[3] = qdd3
     return jac, qdd
 
 
-@njit
-def _solve_structured(jac, v, p):
+@njit(inline='always')
+def _solve_structured_into(jac, v, p, w):
     """
-    Solve ``J_Phi w = v`` using the six constant rows of ``J_Phi``.
+    Solve ``J_Phi w = v`` using the six constant rows of ``J_Phi``; ``w`` (8,) is the output.
 
     The constant rows fix ``w_0 = v_0``, ``w_4 = v_1`` and give ``w_1, w_2`` in
     terms of ``w_3`` (and ``w_5, w_6`` in terms of ``w_7``); the two dense rows
-    then leave a 2x2 system in ``(w_3, w_7)``. Returns ``(w, ok)``; ``ok`` is
-    False when that system (hence ``J_Phi``) is singular.
+    then leave a 2x2 system in ``(w_3, w_7)``. Returns ``ok``, False when
+    that system (hence ``J_Phi``) is singular.
     """
     cy1 = p.phi1e / p.l2 - p.dphi10
     cy2 = p.phi2e / p.l2 - p.dphi20
     r = cy2 / cy1
     # particular solution (w_3 = w_7 = 0) and the two null directions of the constant rows
-    w = np.zeros(8)
     w[0] = v[0]
     w[4] = v[1]
     w[2] = v[6] / cy1
     w[1] = v[3] - p.dphi10 * w[2]
+    w[3] = 0.0
     w[6] = v[7] / cy1
     w[5] = v[4] - p.dphi10 * w[6]
+    w[7] = 0.0
     # direction e_a: (0, dphi10 r - dphi20, -r, 1, 0, 0, 0, 0); e_b the same on the rates
     ea1 = p.dphi10 * r - p.dphi20
     a11 = jac[2, 1] * ea1 - jac[2, 2] * r + jac[2, 3]
@@ -152,7 +259,7 @@ def _solve_structured(jac, v, p):
         b2 -= jac[5, k] * w[k]
     det = a11 * a22 - a12 * a21
     if det == 0.0 or not np.isfinite(det):
-        return w, False
+        return False
     alpha = (b1 * a22 - a12 * b2) / det
     beta = (a11 * b2 - a21 * b1) / det
     w[1] += ea1 * alpha
@@ -161,18 +268,138 @@ def _solve_structured(jac, v, p):
     w[5] += ea1 * beta
     w[6] -= r * beta
     w[7] = beta
-    return w, True
+    return True
+
+
+@njit(inline='always')
+def _correction_into(jac, jtj, v, eta, sigma, p, low, w):
+    """
+    ``w = J^dagger v`` (8,) by Algorithm 1 given ``jtj = J^T J``; returns ``dls_used``.
+
+    ``low`` (8, 8) is scratch. Algorithm 1's test ``lambda_min(J^T J) > eta``
+    is the Cholesky factorization of ``J^T J - eta I``; the damped inverse
+    solves ``(sigma I + J^T J) w = J^T v`` by Cholesky (if even that fails,
+    ``w = J^T v``).
+    """
+    if _cholesky_into(jtj, eta, low):
+        if _solve_structured_into(jac, v, p, w):
+            return False
+    for i in range(8):
+        acc = 0.0
+        for k in range(8):
+            acc += jac[k, i] * v[k]
+        w[i] = acc
+    if _cholesky_into(jtj, -sigma, low):
+        _cholesky_solve_into(low, w)
+    return True
 
 
 @njit
-def _correction(jac, jtj, v, eta, sigma, p):
-    """``J^dagger v`` by Algorithm 1 given ``jtj = J^T J``; returns ``(w, dls_used)``."""
-    if is_positive_definite(jtj, eta):
-        w, ok = _solve_structured(jac, v, p)
-        if ok:
-            return w, False
-    w, _ = cholesky_solve(jtj, transpose_times(jac, v), -sigma)
-    return w, True
+def _gram_tables_into(jac, tab):
+    """
+    Constant-row parts of ``J_Phi^T J_Phi`` for :func:`_gram_phi_into`, into ``tab`` (3, 8, 8).
+
+    :func:`~flexarm_ros.core.linalg.gram` adds the row outer products in row
+    order, skipping the zeros of the left factor. The constant rows come in
+    three groups around the dense rows 2 and 5: rows 0-1, rows 3-4 and rows
+    6-7, and within a group the two rows have disjoint supports (one on the
+    positions, one on the rates), so at most one of them contributes to an
+    entry. ``tab[0]`` is rows 0-1's sum, started at zero as ``gram`` does;
+    ``tab[1]``, ``tab[2]`` hold the single contributing product of rows 3-4 and
+    6-7, or zero where none contributes: adding it is exact, because a sum
+    started at +0 is never -0. Only the upper triangles are written.
+    """
+    for g in range(3):
+        for i in range(8):
+            for j in range(i, 8):
+                tab[g, i, j] = 0.0
+    for k in (0, 1, 3, 4, 6, 7):
+        g = 0 if k < 2 else (1 if k < 5 else 2)
+        for i in range(8):
+            jki = jac[k, i]
+            if jki != 0.0:
+                for j in range(i, 8):
+                    tab[g, i, j] += jki * jac[k, j]
+
+
+@njit(inline='always')
+def _gram_phi_into(jac, tab, out):
+    """
+    ``J_Phi^T J_Phi`` into ``out`` from rows 2, 5 of ``jac`` and :func:`_gram_tables_into`.
+
+    The same additions as :func:`~flexarm_ros.core.linalg.gram`, in the same
+    order, so the result agrees with it to the bit.
+    """
+    for i in range(8):
+        ai = jac[2, i]
+        bi = jac[5, i]
+        for j in range(i, 8):
+            s = tab[0, i, j]
+            if ai != 0.0:
+                s += ai * jac[2, j]
+            s += tab[1, i, j]
+            if bi != 0.0:
+                s += bi * jac[5, j]
+            s += tab[2, i, j]
+            out[i, j] = s
+            out[j, i] = s
+
+
+@njit(inline='always')
+def _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, first, dtau, rhs,
+                    jac, tab, jtj, low, work, v, w, out):
+    """
+    Observer field (15) at ``xh`` written into ``out``; returns ``lambda_min`` (NaN unless first).
+
+    ``jac`` must hold the constant rows of ``J_Phi`` (:func:`_constant_rows_into`),
+    ``tab`` their Gram parts (:func:`_gram_tables_into`) and ``dtau`` the input
+    Jacobian (:func:`_input_jacobian_into`); ``rhs`` (4, 8), ``jtj``, ``low``
+    (8, 8), ``work`` (4, 8), ``v``, ``w`` (8,) are scratch. Same operations
+    as the reference path, so the results agree to the bit.
+    """
+    qdd0, qdd1, qdd2, qdd3 = _phi_rows_into(xh, u, ref, field, kp, kd, p, dtau, rhs, jac)
+    e0 = y[0] - xh[0]
+    e1 = y[1] - (xh[1] + p.dphi10 * xh[2] + p.dphi20 * xh[3])
+    e2 = y[2] - ((p.phi1e / p.l2 - p.dphi10) * xh[2] + (p.phi2e / p.l2 - p.dphi20) * xh[3])
+    v[0] = gamma[0] * e0
+    v[1] = gamma[1] * e0
+    v[2] = gamma[2] * e0
+    v[3] = gamma[0] * e1
+    v[4] = gamma[1] * e1
+    v[5] = gamma[2] * e1
+    v[6] = gamma[3] * e2
+    v[7] = gamma[4] * e2
+    _gram_phi_into(jac, tab, jtj)
+    _correction_into(jac, jtj, v, eta, sigma, p, low, w)
+    out[0] = xh[4] + w[0]
+    out[1] = xh[5] + w[1]
+    out[2] = xh[6] + w[2]
+    out[3] = xh[7] + w[3]
+    out[4] = qdd0 + w[4]
+    out[5] = qdd1 + w[5]
+    out[6] = qdd2 + w[6]
+    out[7] = qdd3 + w[7]
+    lam = np.nan
+    if first:
+        # jtj is not needed any more: reduce it in place
+        lam = _min_eig_gram8_inplace(jtj, work)
+    return lam
+
+
+@njit
+def _observer_workspace(field, kp, kd, p):
+    """
+    Work arrays of :func:`_observer_step_ws` (9, 8, 8), with the constants of a run written.
+
+    Slot 0 holds the constant rows of ``J_Phi``, slot 1 the input Jacobian
+    (rows 0-3), slots 4-6 the Gram tables; they depend on ``field``, ``kp``,
+    ``kd`` and ``p`` only. The other slots are scratch.
+    """
+    ws = np.empty((9, 8, 8))
+    _constant_rows_into(ws[0], p)
+    _input_jacobian_into(ws[1][:4], field, kp, kd, p)
+    _gram_tables_into(ws[0], ws[4:7])
+    return ws
 
 
 @njit
@@ -185,33 +412,12 @@ def observer_rhs(xh, args, first):
     every call.
     """
     y, u, ref, field, gamma, eta, sigma, kp, kd, p = args
-    jac, qdd = phi_jacobian(xh, u, ref, field, kp, kd, p)
-    yh = outputs(xh, p)
-    e0 = y[0] - yh[0]
-    e1 = y[1] - yh[1]
-    e2 = y[2] - yh[2]
-    v = np.empty(8)
-    v[0] = gamma[0] * e0
-    v[1] = gamma[1] * e0
-    v[2] = gamma[2] * e0
-    v[3] = gamma[0] * e1
-    v[4] = gamma[1] * e1
-    v[5] = gamma[2] * e1
-    v[6] = gamma[3] * e2
-    v[7] = gamma[4] * e2
-    jtj = gram(jac)
-    w, _ = _correction(jac, jtj, v, eta, sigma, p)
+    ws = _observer_workspace(field, kp, kd, p)
     out = np.empty(8)
-    for i in range(4):
-        out[i] = xh[4 + i] + w[i]
-        out[4 + i] = qdd[i] + w[4 + i]
-    lam = np.nan
-    if first:
-        lam = min_eig_symmetric(jtj, True)
+    lam = _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, first,
+                          ws[1][:4], ws[1][4:], ws[0], ws[4:7], ws[2], ws[3], ws[7][:4],
+                          ws[7][4], ws[7][5], out)
     return out, lam
-
-
-_observer_rk4, _ = make_stepper(observer_rhs)
 
 
 @njit
@@ -223,9 +429,50 @@ def observer_step(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p):
     ``min eig(J^T J)`` at ``xhat`` (the step's first stage) and ``dls_used``
     whether Algorithm 1 chose the damped inverse there.
     """
-    args = (y, u, ref, field, gamma, eta, sigma, kp, kd, p)
-    xn, lam = _observer_rk4(xh, dt, args)
-    return xn, lam, not lam > eta
+    ws = _observer_workspace(field, kp, kd, p)
+    xn = np.empty(8)
+    lam, dls = _observer_step_ws(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p, ws, xn)
+    return xn, lam, dls
+
+
+@njit
+def _observer_step_ws(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p, ws, xn):
+    """
+    :func:`observer_step` writing ``xhat_next`` into ``xn`` (8,); returns ``(lambda, dls)``.
+
+    ``ws`` are the work arrays of :func:`_observer_workspace`, made for the
+    same ``field``, ``kp``, ``kd`` and ``p`` (a loop over steps makes them
+    once); ``xn`` must not be ``xh``. The four stages share the work arrays
+    and the stage combinations are fused loops; the arithmetic is that of
+    :func:`~flexarm_ros.core.integrators.make_stepper`'s RK4 on
+    :func:`observer_rhs`, so the result agrees with it to the bit.
+    """
+    jac = ws[0]
+    dtau = ws[1][:4]
+    rhs = ws[1][4:]
+    jtj = ws[2]
+    low = ws[3]
+    tab = ws[4:7]
+    work = ws[7][:4]
+    v = ws[7][4]
+    w = ws[7][5]
+    xs = ws[7][6]
+    ks = ws[8]
+    h = dt
+    hh = 0.5 * h
+    lam = _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, True, dtau, rhs,
+                          jac, tab, jtj, low, work, v, w, ks[0])
+    # the other three stages in a loop: one more copy of the inlined stage code, not three
+    for st in range(1, 4):
+        c = hh if st < 3 else h
+        for i in range(8):
+            xs[i] = xh[i] + c * ks[st - 1, i]
+        _observer_stage(xs, y, u, ref, field, gamma, eta, sigma, kp, kd, p, False, dtau, rhs,
+                        jac, tab, jtj, low, work, v, w, ks[st])
+    h6 = h / 6.0
+    for i in range(8):
+        xn[i] = xh[i] + h6 * (ks[0, i] + 2.0 * ks[1, i] + 2.0 * ks[2, i] + ks[3, i])
+    return lam, not lam > eta
 
 
 class ObserverStepInfo:

@@ -157,6 +157,13 @@ def apply_faults(u, t, table):
     active in column 5 of its row (the table is updated in place).
     """
     out = u.copy()
+    _apply_faults_inplace(out, t, table)
+    return out
+
+
+@njit
+def _apply_faults_inplace(out, t, table):
+    """:func:`apply_faults` applied to ``out`` (2,) in place."""
     for r in range(table.shape[0]):
         i = int(table[r, 2])
         if not (table[r, 0] <= t < table[r, 1]):
@@ -172,7 +179,6 @@ def apply_faults(u, t, table):
             out[i] = 0.0
         else:
             out[i] = out[i] + table[r, 4]
-    return out
 
 
 @njit

@@ -7,13 +7,16 @@ collisions and integrates the dynamics. The same kernel runs in the offline
 simulator and in the plant node.
 """
 
+import math
+
 import numpy as np
 
 from ._jit import njit
-from .integrators import INTEGRATORS, make_stepper
-from .model import plant_rhs
-from .perturbations import active_collisions, apply_faults, collision_force, PerturbationSet
-from .sensors import saturate, sense, SensorModel
+from .integrators import INTEGRATORS
+from .model import _accel_terms, _mass_terms, plant_rhs
+from .perturbations import (_apply_faults_inplace, active_collisions, collision_force,
+                            PerturbationSet)
+from .sensors import _saturate_inplace, sense, SensorModel
 
 __all__ = ['Plant', 'PlantStepResult', 'perturbed_rhs', 'plant_step']
 
@@ -26,7 +29,77 @@ def perturbed_rhs(x, args, first):
     return plant_rhs(x, tau, p), 0.0
 
 
-_plant_rk4, _plant_euler = make_stepper(perturbed_rhs)
+@njit(inline='always')
+def _plant_stage(x, u_motor, table, mask, p, out):
+    """
+    :func:`perturbed_rhs` written into ``out`` (8,); returns the paper-mapped ``u_ext`` (2 floats).
+
+    ``mask`` None means no collision is active: the generalized force is then
+    ``G u_motor`` with the zero collision terms still added, as
+    :func:`~flexarm_ros.core.perturbations.collision_force` does, so the
+    result agrees with :func:`perturbed_rhs` to the bit.
+    """
+    if mask is None:
+        ue0 = 0.0
+        ue1 = 0.0
+        tau0 = u_motor[0] + 0.0 + 0.0
+        tau1 = u_motor[1] + 0.0 + 0.0
+        tau2 = p.dphi10 * (u_motor[1] + 0.0) + 0.0
+        tau3 = p.dphi20 * (u_motor[1] + 0.0) + 0.0
+    else:
+        tau, u_ext = collision_force(x, u_motor, table, mask, p)
+        ue0 = u_ext[0]
+        ue1 = u_ext[1]
+        tau0 = tau[0]
+        tau1 = tau[1]
+        tau2 = tau[2]
+        tau3 = tau[3]
+    c2 = math.cos(x[1])
+    s2 = math.sin(x[1])
+    hd = p.h1 * x[2] + p.h2 * x[3]
+    b12, b13, b14, g, s = _mass_terms(hd, c2, s2, p)
+    qdd0, qdd1, qdd2, qdd3 = _accel_terms(x[2], x[3], x[4], x[5], x[6], x[7], tau0, tau1,
+                                          tau2, tau3, hd, c2, s2, b12, b13, b14, g, s, p)
+    out[0] = x[4]
+    out[1] = x[5]
+    out[2] = x[6]
+    out[3] = x[7]
+    out[4] = qdd0
+    out[5] = qdd1
+    out[6] = qdd2
+    out[7] = qdd3
+    return ue0, ue1
+
+
+@njit
+def _plant_integrate_into(x, h, u_motor, table, mask, integrator, p, ks, xn, u_ext):
+    """
+    One RK4 (``integrator`` 0) or Euler step of :func:`_plant_stage`, written into ``xn`` (8,).
+
+    ``u_ext`` (2,) receives the paper-mapped collision torque at the step's
+    first stage; ``ks`` (5, 8) is scratch. The stage combinations are fused
+    loops with the arithmetic of
+    :func:`~flexarm_ros.core.integrators.make_stepper`'s steps.
+    """
+    u_ext[0], u_ext[1] = _plant_stage(x, u_motor, table, mask, p, ks[0])
+    if integrator != 0:
+        for i in range(8):
+            xn[i] = x[i] + h * ks[0, i]
+        return
+    xs = ks[4]
+    hh = 0.5 * h
+    for i in range(8):
+        xs[i] = x[i] + hh * ks[0, i]
+    _plant_stage(xs, u_motor, table, mask, p, ks[1])
+    for i in range(8):
+        xs[i] = x[i] + hh * ks[1, i]
+    _plant_stage(xs, u_motor, table, mask, p, ks[2])
+    for i in range(8):
+        xs[i] = x[i] + h * ks[2, i]
+    _plant_stage(xs, u_motor, table, mask, p, ks[3])
+    h6 = h / 6.0
+    for i in range(8):
+        xn[i] = x[i] + h6 * (ks[0, i] + 2.0 * ks[1, i] + 2.0 * ks[2, i] + ks[3, i])
 
 
 @njit
@@ -37,15 +110,38 @@ def plant_step(x, u_cmd, t, dt, faults, collisions, torque_limit, integrator, p)
     Returns ``(x_next, u_motor, u_ext)``: the motor torques delivered after
     saturation and faults, and the paper-mapped collision joint torques at ``t``.
     """
-    u_motor = apply_faults(saturate(u_cmd, torque_limit), t, faults)
-    mask = active_collisions(t, collisions)
-    _, u_ext = collision_force(x, u_motor, collisions, mask, p)
-    args = (u_motor, collisions, mask, p)
-    if integrator == 0:
-        xn, _ = _plant_rk4(x, dt, args)
-    else:
-        xn, _ = _plant_euler(x, dt, args)
+    ks = np.empty((5, 8))
+    xn = np.empty(8)
+    u_motor = np.empty(2)
+    u_ext = np.empty(2)
+    _plant_step_into(x, u_cmd, t, dt, faults, collisions, torque_limit, integrator, p, ks, xn,
+                     u_motor, u_ext)
     return xn, u_motor, u_ext
+
+
+@njit
+def _plant_step_into(x, u_cmd, t, dt, faults, collisions, torque_limit, integrator, p, ks, xn,
+                     u_motor, u_ext):
+    """
+    :func:`plant_step` writing ``xn`` (8,), ``u_motor`` and ``u_ext`` (2,).
+
+    ``ks`` (5, 8) is scratch; ``xn`` must not be ``x``. Without an active
+    collision the field skips the collision code (see :func:`_plant_stage`);
+    the result is the same to the bit.
+    """
+    u_motor[0] = u_cmd[0]
+    u_motor[1] = u_cmd[1]
+    _saturate_inplace(u_motor, torque_limit)
+    _apply_faults_inplace(u_motor, t, faults)
+    active = False
+    for r in range(collisions.shape[0]):
+        if collisions[r, 0] <= t < collisions[r, 1]:
+            active = True
+    if active:
+        mask = active_collisions(t, collisions)
+        _plant_integrate_into(x, dt, u_motor, collisions, mask, integrator, p, ks, xn, u_ext)
+    else:
+        _plant_integrate_into(x, dt, u_motor, collisions, None, integrator, p, ks, xn, u_ext)
 
 
 class PlantStepResult:

@@ -14,7 +14,7 @@ import math
 import numpy as np
 
 from ._jit import njit
-from .model import outputs
+from .model import _outputs_into
 
 __all__ = ['PROFILES', 'SensorModel', 'quantize', 'saturate', 'sense']
 
@@ -40,20 +40,33 @@ def quantize(angle, cpr):
 def saturate(u, limit):
     """Clip each motor torque to ``[-limit_i, limit_i]`` (a zero limit means none)."""
     out = u.copy()
+    _saturate_inplace(out, limit)
+    return out
+
+
+@njit
+def _saturate_inplace(out, limit):
+    """:func:`saturate` applied to ``out`` (2,) in place."""
     for i in range(2):
         if limit[i] > 0.0:
             out[i] = min(max(out[i], -limit[i]), limit[i])
-    return out
 
 
 @njit
 def sense(x, tip_noise, cpr, p):
     """Sample the outputs ``(th_c1, th_c2, y_tip)`` of the state ``x`` with the sensor model."""
-    y = outputs(x, p)
+    y = np.empty(3)
+    _sense_into(x, tip_noise, cpr, p, y)
+    return y
+
+
+@njit
+def _sense_into(x, tip_noise, cpr, p, y):
+    """:func:`sense` written into ``y`` (3,)."""
+    _outputs_into(x, p, y)
     y[0] = quantize(y[0], cpr)
     y[1] = quantize(y[1], cpr)
     y[2] = y[2] + tip_noise
-    return y
 
 
 class SensorModel:

@@ -20,14 +20,14 @@ import time
 import numpy as np
 
 from ._jit import njit
-from .controller import pd_law, PDController, Reference, reference_eval
+from .controller import _pd_law_into, _reference_eval_into, PDController, Reference
 from .integrators import INTEGRATORS
-from .model import clamped_angles
+from .model import _clamped_angles_into
 from .monitor import Monitor, monitor_epsilon, monitor_update
-from .observer import FIELDS, observer_step
+from .observer import _observer_step_ws, _observer_workspace, FIELDS
 from .perturbations import Collision, Fault, PerturbationSet
-from .plant import plant_step
-from .sensors import sense, SensorModel
+from .plant import _plant_step_into
+from .sensors import _sense_into, SensorModel
 
 __all__ = ['SERIES', 'SimulationError', 'Simulation', 'run_loop']
 
@@ -50,20 +50,38 @@ def run_loop(k0, k1, dt, x, xh, mon, faults, collisions, noise, cpr, torque_limi
     """
     Run steps ``k0 <= k < k1``; returns ``(x, xhat, k_stop)``, ``k_stop = k1`` on success.
 
-    ``x``, ``xh`` are the states at ``t_k0``; ``mon`` and ``faults`` are updated
-    in place; ``noise[k - k0]`` is the tip-sensor noise of sample ``k``.
+    ``x``, ``xh`` are the states at ``t_k0`` (not modified); ``mon`` and
+    ``faults`` are updated in place; ``noise[k - k0]`` is the tip-sensor noise
+    of sample ``k``. The steps are those of the public kernels
+    (:func:`~flexarm_ros.core.plant.plant_step`,
+    :func:`~flexarm_ros.core.observer.observer_step`, ...) in their
+    allocation-free form, with all work arrays made once per call.
     """
+    obs_ws = _observer_workspace(field, kp, kd, p)
+    plant_ws = np.empty((5, 8))
+    bufs = np.empty((4, 8))
+    x = x.copy()
+    xh = xh.copy()
+    xn = bufs[0]
+    xhn = bufs[1]
+    y = bufs[2][:3]
+    u = bufs[2][3:5]
+    u_motor = bufs[2][5:7]
+    thc_hat = bufs[3][:4]
+    ref = bufs[3][4:]
+    u_ext = np.empty(2)
     for k in range(k0, k1):
         t = k * dt
-        y = sense(x, noise[k - k0], cpr, p)
-        thc_hat = clamped_angles(xh, p)
-        ref = reference_eval(t, ref_kind, ref_coef, ref_times, ref_points)
-        u = pd_law(thc_hat, ref, kp, kd)
+        _sense_into(x, noise[k - k0], cpr, p, y)
+        _clamped_angles_into(xh, p, thc_hat)
+        _reference_eval_into(t, ref_kind, ref_coef, ref_times, ref_points, ref)
+        _pd_law_into(thc_hat, ref, kp, kd, u)
         eps = monitor_epsilon(y, thc_hat)
         flag = monitor_update(mon, eps, t, threshold, dwell)
-        xn, u_motor, u_ext = plant_step(x, u, t, dt, faults, collisions, torque_limit,
-                                        integrator, p)
-        xhn, lam, dls = observer_step(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p)
+        _plant_step_into(x, u, t, dt, faults, collisions, torque_limit, integrator, p, plant_ws,
+                         xn, u_motor, u_ext)
+        lam, dls = _observer_step_ws(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p,
+                                     obs_ws, xhn)
         out_t[k] = t
         out_x[k] = x
         out_xh[k] = xh
@@ -82,8 +100,9 @@ def run_loop(k0, k1, dt, x, xh, mon, faults, collisions, noise, cpr, torque_limi
                 finite = False
         if not finite:
             return x, xh, k
-        x = xn
-        xh = xhn
+        # the new states become the current ones; the old arrays take the next results
+        x, xn = xn, x
+        xh, xhn = xhn, xh
     return x, xh, k1
 
 
