@@ -259,12 +259,6 @@ def test_observer_step_lambda_within_documented_accuracy(x, field):
     assert abs(lam - eig[0]) <= max(1e-10 * abs(eig[0]), 4 * EPS * eig[-1]), (lam, eig[0])
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'core bug: min_eig_symmetric is only accurate to ~4 eps max|lambda| ~ 1e-5 on the '
-    "observer's J^T J (max eig ~1e10), while lambda_min is 1e-7..1e-4: the reported "
-    'lambda_min is off by 5e-2..40x relative (negative at X_ILL); numpy eigvalsh, the SVD '
-    'of J and the Cholesky test agree with each other to ~1e-7 (s4, lambda_min 4e-3, is '
-    'left out: its error of ~5e-4 relative might fall under 1e-6 by luck)'))
 @pytest.mark.parametrize('x', [x for x, i in zip(STATES, STATE_IDS) if i != 's4'],
                          ids=[i for i in STATE_IDS if i != 's4'])
 def test_observer_step_lambda_matches_eigvalsh(x):
@@ -315,11 +309,6 @@ def branch_taken(x, y, u, field, eta):
     return np.linalg.norm(w - w_dls) < np.linalg.norm(w - w_inv)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    'core bug: observer_step reports dls_used = not (lambda_min > eta) from the inaccurate '
-    'min_eig_symmetric, while the correction is chosen by the (accurate) Cholesky test; '
-    'with eta between the true and the reported lambda_min they disagree (e.g. X_ILL: '
-    'lambda_min 1.05e-7, reported -2.4e-6, eta = 1.05e-8: J^-1 used, dls_used=True)'))
 @pytest.mark.parametrize('x', [STATES[0], STATES[1], STATES[7]], ids=['xA', 'xill', 's5'])
 def test_observer_step_dls_flag_matches_branch_taken(x):
     y = note_outputs(x) + INNOVATION

@@ -217,6 +217,17 @@ def _min_eig_gram8_inplace(m, work):
 
 
 @njit
+def _min_eig_sym8_inplace(m, work):
+    """
+    :func:`min_eig_symmetric` (not assumed semidefinite) of an exactly symmetric 8x8 ``m``.
+
+    Overwrites ``m``; ``work`` (>= 4, 8) is scratch.
+    """
+    _tridiagonalize_sym8(m, work[0], work[1])
+    return _tridiagonal_min_eig(m, False, work[2], work[3])
+
+
+@njit
 def _tridiagonal_min_eig(m, psd, d, e2):
     """
     Smallest eigenvalue of the tridiagonal matrix in ``m`` (diagonal and subdiagonal).

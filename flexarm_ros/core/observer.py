@@ -21,9 +21,12 @@ Six rows of ``J_Phi`` are constant (the outputs are linear in q); the two
 second-derivative rows are ``C d qddot / dx``, computed analytically.
 ``J_Phi^dagger`` follows Algorithm 1: the inverse when
 ``lambda_min(J^T J) > eta``, else the damped least squares inverse
-``(sigma I + J^T J)^-1 J^T``. The test ``lambda_min > eta`` is made exactly by
-a Cholesky factorization of ``J^T J - eta I`` at every stage; the observer
-reports ``lambda_min`` itself at the first stage of each step.
+``(sigma I + J^T J)^-1 J^T``. ``J^T J`` has eigenvalues spread over some
+1e17, so its smallest one cannot be resolved from the Gram matrix itself; the
+test ``lambda_min > eta`` is made at every stage on the inverse instead, by a
+Cholesky factorization of ``I / eta - J^-T J^-1``, and the observer reports
+``lambda_min = 1 / lambda_max(J^-T J^-1)`` (accurate to about 1e-10 relative)
+at the first stage of each step, with whether the damped inverse was used.
 """
 
 import math
@@ -31,7 +34,7 @@ import math
 import numpy as np
 
 from ._jit import njit
-from .linalg import _cholesky_into, _cholesky_solve_into, _min_eig_gram8_inplace
+from .linalg import _cholesky_into, _cholesky_solve_into, _min_eig_sym8_inplace
 from .model import _accel_terms, _mass_terms, _solve_mass_terms, clamped_angles, outputs
 
 __all__ = [
@@ -272,18 +275,58 @@ def _solve_structured_into(jac, v, p, w):
 
 
 @njit(inline='always')
-def _correction_into(jac, jtj, v, eta, sigma, p, low, w):
+def _inverse_test_into(jac, eta, p, inv, neg_gram, low, e):
     """
-    ``w = J^dagger v`` (8,) by Algorithm 1 given ``jtj = J^T J``; returns ``dls_used``.
+    Algorithm 1's test ``lambda_min(J^T J) > eta``, made on ``J^-1``.
 
-    ``low`` (8, 8) is scratch. Algorithm 1's test ``lambda_min(J^T J) > eta``
-    is the Cholesky factorization of ``J^T J - eta I``; the damped inverse
-    solves ``(sigma I + J^T J) w = J^T v`` by Cholesky (if even that fails,
-    ``w = J^T v``).
+    ``inv`` (8, 8) receives ``J^-1`` (columns by :func:`_solve_structured_into`),
+    ``neg_gram`` (8, 8) receives ``-(J^-1)^T J^-1``, whose eigenvalues are
+    ``-1 / lambda_i(J^T J)``. The test is the Cholesky factorization of
+    ``I / eta - (J^-1)^T J^-1`` (positive definite exactly when every
+    ``1 / lambda_i < 1 / eta``). Working on the inverse keeps the test accurate
+    to rounding relative to ``1 / lambda_min``; the Gram matrix ``J^T J`` of the
+    observer has eigenvalues spread over 1e17 and cannot resolve its smallest
+    one. Returns ``(invertible, passed)``; ``low``, ``e`` are scratch.
     """
-    if _cholesky_into(jtj, eta, low):
-        if _solve_structured_into(jac, v, p, w):
-            return False
+    for i in range(8):
+        for k in range(8):
+            e[k] = 0.0
+        e[i] = 1.0
+        if not _solve_structured_into(jac, e, p, low[i]):
+            return False, False
+        for k in range(8):
+            inv[k, i] = low[i, k]
+    for i in range(8):
+        for j in range(i, 8):
+            acc = 0.0
+            for k in range(8):
+                acc += inv[k, i] * inv[k, j]
+            neg_gram[i, j] = -acc
+            neg_gram[j, i] = -acc
+    return True, _cholesky_into(neg_gram, -1.0 / eta, low)
+
+
+@njit(inline='always')
+def _correction_into(jac, tab, jtj, v, eta, sigma, p, low, w, inv, neg_gram, e):
+    """
+    ``w = J^dagger v`` (8,) by Algorithm 1; returns ``(dls_used, invertible)``.
+
+    The test ``lambda_min(J^T J) > eta`` is :func:`_inverse_test_into`; when it
+    passes ``w = J^-1 v``. Otherwise the damped inverse solves
+    ``(sigma I + J^T J) w = J^T v`` by Cholesky (if even that fails,
+    ``w = J^T v``). ``jtj``, ``low``, ``inv``, ``neg_gram`` (8, 8) and ``e``
+    (8,) are scratch; on return ``neg_gram`` holds ``-(J^-1)^T J^-1`` when
+    ``invertible``.
+    """
+    invertible, passed = _inverse_test_into(jac, eta, p, inv, neg_gram, low, e)
+    if passed:
+        for i in range(8):
+            acc = 0.0
+            for k in range(8):
+                acc += inv[i, k] * v[k]
+            w[i] = acc
+        return False, True
+    _gram_phi_into(jac, tab, jtj)
     for i in range(8):
         acc = 0.0
         for k in range(8):
@@ -291,7 +334,7 @@ def _correction_into(jac, jtj, v, eta, sigma, p, low, w):
         w[i] = acc
     if _cholesky_into(jtj, -sigma, low):
         _cholesky_solve_into(low, w)
-    return True
+    return True, invertible
 
 
 @njit
@@ -347,15 +390,16 @@ def _gram_phi_into(jac, tab, out):
 
 @njit(inline='always')
 def _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, first, dtau, rhs,
-                    jac, tab, jtj, low, work, v, w, out):
+                    jac, tab, jtj, low, work, v, w, out, inv, neg_gram, e):
     """
-    Observer field (15) at ``xh`` written into ``out``; returns ``lambda_min`` (NaN unless first).
+    Observer field (15) at ``xh`` into ``out``; returns ``(lambda_min, dls_used)``.
 
     ``jac`` must hold the constant rows of ``J_Phi`` (:func:`_constant_rows_into`),
     ``tab`` their Gram parts (:func:`_gram_tables_into`) and ``dtau`` the input
     Jacobian (:func:`_input_jacobian_into`); ``rhs`` (4, 8), ``jtj``, ``low``
-    (8, 8), ``work`` (4, 8), ``v``, ``w`` (8,) are scratch. Same operations
-    as the reference path, so the results agree to the bit.
+    (8, 8), ``work`` (4, 8), ``v``, ``w``, ``e`` (8,), ``inv``, ``neg_gram``
+    (8, 8) are scratch. ``lambda_min`` is computed only when ``first`` (else
+    NaN), as ``1 / lambda_max((J^-1)^T J^-1)`` (0 for a singular ``J``).
     """
     qdd0, qdd1, qdd2, qdd3 = _phi_rows_into(xh, u, ref, field, kp, kd, p, dtau, rhs, jac)
     e0 = y[0] - xh[0]
@@ -369,8 +413,8 @@ def _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, first, d
     v[5] = gamma[2] * e1
     v[6] = gamma[3] * e2
     v[7] = gamma[4] * e2
-    _gram_phi_into(jac, tab, jtj)
-    _correction_into(jac, jtj, v, eta, sigma, p, low, w)
+    dls, invertible = _correction_into(jac, tab, jtj, v, eta, sigma, p, low, w, inv,
+                                       neg_gram, e)
     out[0] = xh[4] + w[0]
     out[1] = xh[5] + w[1]
     out[2] = xh[6] + w[2]
@@ -381,21 +425,23 @@ def _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, first, d
     out[7] = qdd3 + w[7]
     lam = np.nan
     if first:
-        # jtj is not needed any more: reduce it in place
-        lam = _min_eig_gram8_inplace(jtj, work)
-    return lam
+        lam = 0.0
+        if invertible:
+            # neg_gram is not needed any more: reduce it in place
+            lam = -1.0 / _min_eig_sym8_inplace(neg_gram, work)
+    return lam, dls
 
 
 @njit
 def _observer_workspace(field, kp, kd, p):
     """
-    Work arrays of :func:`_observer_step_ws` (9, 8, 8), with the constants of a run written.
+    Work arrays of :func:`_observer_step_ws` (12, 8, 8), with the constants of a run written.
 
     Slot 0 holds the constant rows of ``J_Phi``, slot 1 the input Jacobian
     (rows 0-3), slots 4-6 the Gram tables; they depend on ``field``, ``kp``,
     ``kd`` and ``p`` only. The other slots are scratch.
     """
-    ws = np.empty((9, 8, 8))
+    ws = np.empty((12, 8, 8))
     _constant_rows_into(ws[0], p)
     _input_jacobian_into(ws[1][:4], field, kp, kd, p)
     _gram_tables_into(ws[0], ws[4:7])
@@ -414,9 +460,9 @@ def observer_rhs(xh, args, first):
     y, u, ref, field, gamma, eta, sigma, kp, kd, p = args
     ws = _observer_workspace(field, kp, kd, p)
     out = np.empty(8)
-    lam = _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, first,
-                          ws[1][:4], ws[1][4:], ws[0], ws[4:7], ws[2], ws[3], ws[7][:4],
-                          ws[7][4], ws[7][5], out)
+    lam, _ = _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, first,
+                             ws[1][:4], ws[1][4:], ws[0], ws[4:7], ws[2], ws[3], ws[7][:4],
+                             ws[7][4], ws[7][5], out, ws[9], ws[10], ws[11][0])
     return out, lam
 
 
@@ -460,19 +506,22 @@ def _observer_step_ws(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p, ws
     ks = ws[8]
     h = dt
     hh = 0.5 * h
-    lam = _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, True, dtau, rhs,
-                          jac, tab, jtj, low, work, v, w, ks[0])
+    inv = ws[9]
+    neg_gram = ws[10]
+    e = ws[11][0]
+    lam, dls = _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, True, dtau,
+                               rhs, jac, tab, jtj, low, work, v, w, ks[0], inv, neg_gram, e)
     # the other three stages in a loop: one more copy of the inlined stage code, not three
     for st in range(1, 4):
         c = hh if st < 3 else h
         for i in range(8):
             xs[i] = xh[i] + c * ks[st - 1, i]
         _observer_stage(xs, y, u, ref, field, gamma, eta, sigma, kp, kd, p, False, dtau, rhs,
-                        jac, tab, jtj, low, work, v, w, ks[st])
+                        jac, tab, jtj, low, work, v, w, ks[st], inv, neg_gram, e)
     h6 = h / 6.0
     for i in range(8):
         xn[i] = xh[i] + h6 * (ks[0, i] + 2.0 * ks[1, i] + 2.0 * ks[2, i] + ks[3, i])
-    return lam, not lam > eta
+    return lam, dls
 
 
 class ObserverStepInfo:
