@@ -75,6 +75,7 @@ setup(
             'observer = flexarm_ros.nodes.observer:main',
             'controller = flexarm_ros.nodes.controller:main',
             'monitor = flexarm_ros.nodes.monitor:main',
+            'injector = flexarm_ros.nodes.injector:main',
         ],
     },
 )

@@ -20,6 +20,12 @@ the graph knows on the plant's topics matched), or after ``start_delay`` wall
 seconds. With ``duration > 0`` the run stops after ``duration / dt`` steps
 with a ``run complete`` diagnostic; the node stays up, and a larger
 ``duration`` set live resumes the same run.
+
+``events`` (faults and collisions) may be set while running (the injector
+node does): the new list acts from the next step, a still-active ``stuck``
+fault that is in the new list (same motor, mode and start) keeps the torque
+it recorded, and each change is reported on ``/diagnostics`` (``perturbations
+changed``).
 """
 
 import time
@@ -43,7 +49,7 @@ __all__ = ['CLOCK_MODES', 'PlantNode', 'STRUCTURAL', 'main']
 
 CLOCK_MODES = ('lockstep', 'realtime')
 #: Parameters that define the run: changes are refused once stepping has started.
-STRUCTURAL = ('dt', 'initial_state', 'integrator', 'clock_mode', 'events', 'sensors.profile',
+STRUCTURAL = ('dt', 'initial_state', 'integrator', 'clock_mode', 'sensors.profile',
               'sensors.seed')
 _START_POLL = 0.02
 _WARN_THROTTLE = 1.0
@@ -73,7 +79,8 @@ def plant_specs(profile='ideal'):
         ParamSpec('publish_clock', True, 'Publish the simulated time on /clock'),
         ParamSpec('events', '[]',
                   'Faults and collisions: a YAML list of events with the schema of the '
-                  "scenario files' events section"),
+                  "scenario files' events section; may be set while running (acts from the "
+                  'next step)'),
         ParamSpec('sensors.encoder_cpr', int(prof['encoder_cpr']),
                   'Encoder counts per revolution after quadrature decoding; 0 = exact',
                   lo=0, hi=2 ** 31 - 1),
@@ -169,6 +176,8 @@ class PlantNode(FlexarmNode):
                              f'of dt = {dt!r} s')
         if changed & set(STRUCTURAL) or not changed:
             self._build_plant(values)
+        elif 'events' in changed:
+            parse_events(values['events'])
 
     def apply_parameters(self, changed):
         """Rebuild the physics before the start; retune live values while running."""
@@ -181,6 +190,8 @@ class PlantNode(FlexarmNode):
         sensors.tip_noise_std = values['sensors.tip_noise_std']
         sensors.torque_limit = np.asarray(values['sensors.torque_limit'], dtype=float)
         sensors.command_timeout = values['sensors.command_timeout']
+        if 'events' in changed:
+            self._set_perturbations(parse_events(values['events']))
         if 'duration' in changed and self.complete and not self.halted \
                 and (self.n_steps == 0 or self.plant.k < self.n_steps):
             self.get_logger().info(f"duration extended to {values['duration']} s: resuming")
@@ -192,6 +203,35 @@ class PlantNode(FlexarmNode):
             self.destroy_timer(self._step_timer)
             self._step_timer = self.create_timer(self._watchdog_period(),
                                                  self.watchdog_callback, clock=steady_clock())
+
+    def _set_perturbations(self, perturbations):
+        """Swap in a new event list from the next step, keeping recorded stuck torques."""
+        old = self.plant.perturbations.fault_rows
+        rows = perturbations.fault_rows
+        for row in rows:
+            for prev in old:
+                # the same fault (its end may differ): start, motor, mode, value
+                if np.array_equal(prev[[0, 2, 3, 4]], row[[0, 2, 3, 4]]) \
+                        and not np.isnan(prev[5]):
+                    row[5] = prev[5]
+        self.plant.perturbations = perturbations
+        k = self.plant.k
+        t = self.plant.t
+        values = self._status_values()
+        values.update({
+            'events': ' '.join(self.param_values['events'].split()),
+            'faults': len(perturbations.faults),
+            'collisions': len(perturbations.collisions),
+            'active_faults': int(np.count_nonzero((rows[:, 0] <= t) & (t < rows[:, 1]))),
+            'active_collisions': int(np.count_nonzero(
+                (perturbations.collision_rows[:, 0] <= t)
+                & (t < perturbations.collision_rows[:, 1]))),
+        })
+        self.publish_status(DiagnosticStatus.OK, 'perturbations changed', values,
+                            stamp_from_ns(self._stamp_ns(k)))
+        self.get_logger().info(
+            f'events changed at k = {k}: {len(perturbations.faults)} faults, '
+            f'{len(perturbations.collisions)} collisions')
 
     @staticmethod
     def _build_plant(values):
