@@ -71,6 +71,7 @@ setup(
     entry_points={
         'console_scripts': [
             'flexarm-sim = flexarm_ros.cli.sim:main',
+            'flexarm-run = flexarm_ros.cli.run:main',
             'plant = flexarm_ros.nodes.plant:main',
             'observer = flexarm_ros.nodes.observer:main',
             'controller = flexarm_ros.nodes.controller:main',

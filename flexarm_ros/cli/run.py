@@ -1,0 +1,225 @@
+"""
+``flexarm-run``: run a scenario on the ROS 2 node graph and report what the monitor saw.
+
+Examples::
+
+    flexarm-run actuator_fault -p duration=16 --summary fault.json
+    flexarm-run nominal --in-process --save run.npz --plot figs/
+    flexarm-run my_scenario.yaml --realtime --profile realistic --domain-id 42
+    flexarm-run collisions --namespace arm2 --timeout 600 --quiet
+
+The nodes (plant, observer, controller, monitor, and injector when it exists)
+run as separate processes, or with ``--in-process`` on one executor in this
+process; a collector node records the series, and the summary is the one
+``flexarm-sim`` prints, with a line about the graph. The summary goes to
+stdout, the node output (prefixed ``[node]``) and notes to stderr. Exit
+status: 0 on success, 2 on bad arguments or an invalid scenario
+(``flexarm-run: error: <message>``), 1 when a node died (named, with its exit
+code), the plant diverged, the run timed out or an output could not be
+written; 130 (143) after SIGINT (SIGTERM), once the graph is shut down.
+"""
+
+import argparse
+import json
+import signal
+import sys
+
+import numpy as np
+
+from flexarm_ros.cli.sim import _check_outputs, run_settings, save_series
+from flexarm_ros.core.metrics import format_summary, summarize
+from flexarm_ros.core.model import output_matrix
+from flexarm_ros.core.scenario import (
+    apply_overrides, load_scenario, ScenarioError, SENSOR_PROFILES)
+from flexarm_ros.core.simulator import Simulation
+
+__all__ = ['PROG', 'build_parser', 'format_graph', 'main']
+
+PROG = 'flexarm-run'
+
+
+def build_parser():
+    """Build the argument parser of ``flexarm-run``."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description='Run a Flexarm scenario on the ROS 2 node graph (plant, observer, '
+                    'controller, monitor) and summarize the monitor flag like flexarm-sim.')
+    parser.add_argument('scenario',
+                        help='scenario YAML file, or the bare name of a bundled scenario '
+                             '(see flexarm-sim --list)')
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='KEY=VALUE',
+                        help='override a scenario setting, e.g. observer.eta=0.01, '
+                             "'events[0].start=11', duration=10 (repeatable)")
+    parser.add_argument('--in-process', action='store_true',
+                        help='run all nodes in this process on one executor instead of one '
+                             'process each')
+    parser.add_argument('--executor', default=None,
+                        help='executor of --in-process and of the collector: single, multi '
+                             'or events (default: the fastest available)')
+    parser.add_argument('--realtime', action='store_true',
+                        help='step the plant on a wall-clock timer (clock_mode realtime) '
+                             'instead of in lockstep with the controller')
+    parser.add_argument('--domain-id', type=int, metavar='N',
+                        help="ROS_DOMAIN_ID of the run (default: the environment's)")
+    parser.add_argument('--namespace', default='flexarm', metavar='NS',
+                        help='namespace of the nodes (default: %(default)s)')
+    parser.add_argument('--profile', choices=sorted(SENSOR_PROFILES),
+                        help='sensor/actuator profile (sets sensors.profile)')
+    parser.add_argument('--integrator', choices=('rk4', 'euler'), default='rk4',
+                        help='plant integrator (default: %(default)s)')
+    parser.add_argument('--summary', metavar='FILE', help='write the summary as JSON')
+    parser.add_argument('--save', metavar='FILE',
+                        help='write all time series (.npz compressed, or .csv with a header)')
+    parser.add_argument('--plot', metavar='DIR', help='write the figures (png and svg)')
+    parser.add_argument('--timeout', type=float, metavar='S',
+                        help='wall-clock limit of the whole run [s] (default: 120 + 20 x '
+                             'duration in lockstep, duration + 120 in realtime)')
+    parser.add_argument('--quiet', action='store_true',
+                        help='no node output and no notes on stderr')
+    return parser
+
+
+def _error(message):
+    sys.stderr.write(f'{PROG}: error: {message}\n')
+
+
+def _note(args, text):
+    if not args.quiet:
+        sys.stderr.write(f'{PROG}: {text}\n')
+        sys.stderr.flush()
+
+
+def format_graph(graph):
+    """One line about the graph of a run: mode, executor, clock, timeouts, speed."""
+    mode = graph.get('mode')
+    where = (f"{len(graph.get('nodes', []))} node processes" if mode == 'processes'
+             else f"{len(graph.get('nodes', []))} nodes in one process")
+    parts = [f"{where} (executor {graph.get('executor')})", str(graph.get('clock_mode'))]
+    timeouts = graph.get('step_timeouts')
+    if graph.get('clock_mode') == 'lockstep':
+        parts.append('step timeouts: ' + ('n/a' if timeouts is None else str(timeouts)))
+    else:
+        missed = graph.get('commands_missed')
+        ontime = graph.get('commands_on_time')
+        if missed is not None and ontime is not None:
+            total = missed + ontime
+            share = 100.0 * missed / total if total else 0.0
+            parts.append(f'missed commands: {missed} of {total} ({share:.2f} %)')
+    speed = graph.get('sim_seconds_per_wall_second')
+    if speed is not None:
+        parts.append(f'{speed:.3g} sim s per wall s')
+    missing = graph.get('missing_samples')
+    if missing:
+        parts.append('missing samples: ' + ', '.join(f'{k} {v}' for k, v in missing.items()))
+    return 'graph: ' + '; '.join(parts)
+
+
+def _options(args, orchestrator):
+    executor = args.executor or orchestrator.DEFAULT_EXECUTOR
+    opts = orchestrator.RunOptions(
+        mode='in-process' if args.in_process else 'processes', executor=executor,
+        clock_mode='realtime' if args.realtime else 'lockstep', integrator=args.integrator,
+        namespace=args.namespace, domain_id=args.domain_id, timeout=args.timeout,
+        output=None if args.quiet else sys.stderr)
+    opts.check()
+    return opts
+
+
+def _write_outputs(args, summary, series, scenario, events):
+    if args.summary:
+        with open(args.summary, 'w', encoding='utf-8') as stream:
+            json.dump(summary, stream, indent=2, allow_nan=False)
+            stream.write('\n')
+        _note(args, f'wrote {args.summary}')
+    if args.save:
+        save_series(series, args.save)
+        _note(args, f'wrote {args.save}')
+    if args.plot:
+        from flexarm_ros.plotting import plot_run
+        plot_series = dict(series)
+        plot_series['yhat'] = np.asarray(series['xhat'])[:, :4] @ \
+            np.asarray(output_matrix(scenario.model)).T
+        paths = plot_run(plot_series, events, args.plot, scenario.name,
+                         threshold=scenario.monitor.threshold)
+        _note(args, f'wrote {len(paths)} figures to {args.plot}')
+
+
+def main(argv=None):
+    """
+    Run ``flexarm-run``.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name; defaults to ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        Exit status: 0 ok, 1 failure or timeout, 2 bad arguments, 128 + signal
+        number when interrupted.
+
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse already printed usage and the error
+        return exc.code if isinstance(exc.code, int) else 2
+    problem = _check_outputs(args)
+    if problem:
+        _error(problem)
+        return 2
+    overrides = ([f'sensors.profile={args.profile}'] if args.profile else []) + args.param
+    try:
+        scenario = load_scenario(args.scenario)
+        if overrides:
+            scenario = apply_overrides(scenario, overrides)
+        sim = Simulation.from_scenario(scenario, integrator=args.integrator)
+    except (ScenarioError, ValueError) as exc:
+        _error(str(exc))
+        return 2
+    from flexarm_ros import orchestrator
+    try:
+        opts = _options(args, orchestrator)
+    except ValueError as exc:
+        _error(str(exc))
+        return 2
+
+    _note(args, f'running {scenario.name} ({scenario.n_steps} steps of {scenario.dt} s) on '
+                f'the node graph: {opts.mode}, {opts.clock_mode}, namespace '
+                f'{orchestrator.normalize_namespace(opts.namespace)}')
+    previous = orchestrator.interrupt_on_signals()
+    try:
+        result = orchestrator.run_graph(scenario, opts)
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+    series = result.series
+    samples = len(series['t']) if series else 0
+    if samples:
+        settings = run_settings(scenario, args.integrator, overrides)
+        summary = summarize(series, sim.events, sim.dt, scenario.name, settings)
+        summary['status'] = result.status
+        summary['error'] = result.error
+        summary['graph'] = result.graph
+        summary['wall_time'] = result.graph.get('wall_time')
+        sys.stdout.write(format_summary(summary) + '\n' + format_graph(result.graph) + '\n')
+        sys.stdout.flush()
+        try:
+            _write_outputs(args, summary, series, scenario, sim.events)
+        except OSError as exc:
+            _error(f'cannot write output: {exc}')
+            return 1
+    if result.status == 'interrupted':
+        _error(result.error)
+        signum = result.signum or signal.SIGINT
+        return 128 + int(signum)
+    if result.status != 'ok':
+        _error(result.error or result.status)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,1393 @@
+"""
+Run a scenario on the node graph: node processes (or one executor), a collector, the run loop.
+
+:class:`GraphRun` starts the nodes of :data:`~flexarm_ros.nodes.common.NODE_NAMES`
+(and ``injector`` when :mod:`flexarm_ros.nodes.injector` exists) with the
+per-node parameters of
+:func:`~flexarm_ros.nodes.common.scenario_parameters` written to one
+parameter file: each as its own process (``python -m flexarm_ros.nodes.<name>
+--ros-args --params-file P -r __ns:=/NS``, :class:`NodeProcess`) or, in
+process, all on one executor (:data:`EXECUTORS`). Its :class:`Collector`
+node, in the orchestrator's process, subscribes to the graph's topics and
+files every sample under the step ``k`` recovered from its stamp;
+:meth:`Collector.series` turns that into the dict of
+:data:`~flexarm_ros.core.simulator.SERIES` the offline simulator returns, so
+that :func:`~flexarm_ros.core.metrics.summarize` reads either.
+
+Start order: the collector, then every node but the controller; once the
+collector sees their publishers (and the graph their subscriptions), the
+controller; once the collector sees the controller too, the plant's start
+gate opens. The gate is an unmatchable (reliable) subscription of the
+collector to the best-effort ``encoders``: the plant takes no step while a
+subscriber it knows of is unmatched, so it cannot start before the collector
+and the nodes are connected (without the gate it may start as soon as it
+knows some of them, and the collector, or a node, misses the first samples).
+The plant's ``start_delay`` is raised to ``start_timeout`` for the same
+reason. The run ends when the plant reports ``run complete`` on
+``/diagnostics`` and the samples are in (or all ``n_steps`` samples are in),
+when a node process dies, or after the wall-clock timeout. Shutdown sends
+SIGINT to the node processes, waits, then SIGTERM and SIGKILL.
+
+What the topics do not carry is derived from what they do, with the core's
+functions: ``epsilon`` and ``flag`` (``monitor/epsilon`` and ``monitor/flag``
+carry no stamp) are filed under the sample whose recomputed
+``|th_c - th_c_hat|^2`` equals the published epsilon; ``u_ext`` is the
+paper-mapped collision torque at ``x_k`` and ``u_motor`` the applied torque
+(``sim/applied_torque``, their sum) minus it; ``lambda_min`` and ``dls`` are
+those of the observer step from the collected ``xhat_k`` with ``y_k``, ``u_k``
+and ``ref_k`` (the observer publishes them at 1 Hz on ``/diagnostics`` only).
+"""
+
+import collections
+import ctypes
+import dataclasses
+import importlib
+import importlib.util
+import inspect
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, UInt8
+
+from flexarm_ros.core.model import clamped_angles
+from flexarm_ros.core.monitor import monitor_epsilon
+from flexarm_ros.core.observer import FIELDS, observer_step
+from flexarm_ros.core.perturbations import active_collisions, collision_force
+from flexarm_ros.core.simulator import SERIES, Simulation
+from flexarm_ros.nodes.common import (
+    CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, index_from_ns, NAMESPACE, NODE_NAMES,
+    scenario_parameters, SENSOR_QOS, Topics, write_params_file)
+
+__all__ = [
+    'CLOCK_MODES',
+    'COLLECTED',
+    'Collector',
+    'DEFAULT_EXECUTOR',
+    'EXECUTORS',
+    'GraphRun',
+    'Interrupted',
+    'LAST_NODE',
+    'MODES',
+    'NodeProcess',
+    'OrchestratorError',
+    'RunOptions',
+    'RunResult',
+    'align_unstamped',
+    'available_executors',
+    'default_timeout',
+    'graph_node_names',
+    'injector_available',
+    'interrupt_on_signals',
+    'make_executor',
+    'node_class',
+    'node_command',
+    'normalize_namespace',
+    'ros_environment',
+    'run_graph',
+    'stop_processes',
+]
+
+#: How the nodes run: one process each, or all in the orchestrator's process.
+MODES = ('processes', 'in-process')
+#: The plant's stepping modes.
+CLOCK_MODES = ('lockstep', 'realtime')
+#: Module of the optional event injector node.
+INJECTOR_MODULE = 'flexarm_ros.nodes.injector'
+#: The node started last, once the others are connected: it closes the loop.
+LAST_NODE = 'controller'
+
+
+def _events_executor():
+    try:
+        from rclpy.experimental.events_executor import EventsExecutor
+    except ImportError:
+        return None
+    return EventsExecutor
+
+
+def _executor_table():
+    table = {
+        'single': lambda context: SingleThreadedExecutor(context=context),
+        'multi': lambda context: MultiThreadedExecutor(context=context),
+    }
+    events = _events_executor()
+    if events is not None:
+        table['events'] = lambda context: events(context=context)
+    return table
+
+
+#: Executor factories by name: ``single`` (SingleThreadedExecutor), ``multi``
+#: (MultiThreadedExecutor) and, when rclpy has it, ``events`` (the
+#: experimental EventsExecutor).
+EXECUTORS = _executor_table()
+#: Executor of the in-process graph and of the collector: the fastest of
+#: :data:`EXECUTORS` measured by ``bench/bench_graph.py``.
+DEFAULT_EXECUTOR = 'events' if 'events' in EXECUTORS else 'single'
+
+#: Topics of the collector: key -> (message type, topic, contract QoS).
+COLLECTED = {
+    'x': (JointState, Topics.SIM_STATE, SENSOR_QOS),
+    'xhat': (JointState, Topics.ESTIMATED_STATE, SENSOR_QOS),
+    'enc': (JointState, Topics.ENCODERS, SENSOR_QOS),
+    'tip': (JointState, Topics.TIP_DEFLECTION_STAMPED, SENSOR_QOS),
+    'u': (JointState, Topics.TORQUE_COMMAND, COMMAND_QOS),
+    'ref': (JointState, Topics.REFERENCE, COMMAND_QOS),
+    'applied': (JointState, Topics.APPLIED_TORQUE, COMMAND_QOS),
+    'eps': (Float64, Topics.EPSILON, COMMAND_QOS),
+    'flag': (UInt8, Topics.FLAG, COMMAND_QOS),
+}
+#: Keys whose publishers the collector waits for before the last node starts.
+_READY_KEYS = ('x', 'enc', 'tip', 'applied', 'xhat', 'u', 'ref', 'eps', 'flag')
+#: The node publishing each collected key.
+_PUBLISHER = {'x': 'plant', 'enc': 'plant', 'tip': 'plant', 'applied': 'plant',
+              'xhat': 'observer', 'u': 'controller', 'ref': 'controller', 'eps': 'monitor',
+              'flag': 'monitor'}
+#: Sampled keys whose every step is expected.
+_STAMPED_KEYS = ('x', 'xhat', 'enc', 'tip', 'u', 'ref', 'applied')
+#: Wall time to wait for the last samples once the plant reports completion [s].
+_GRACE = 3.0
+_POLL = 0.01
+#: Wall time between the collector seeing every node and opening the gate [s].
+_SETTLE = 0.5
+_SPIN_TIMEOUT = 0.05
+
+
+def _ignore(*args):
+    """Event callback that does nothing (the gate's expected incompatible QoS)."""
+
+
+class OrchestratorError(RuntimeError):
+    """The graph could not be started or run (a node died, a timeout, bad settings)."""
+
+
+# ----------------------------------------------------------------------------
+# Settings.
+
+def normalize_namespace(namespace):
+    """Return ``'/ns'`` for ``'ns'``, ``'/ns'`` or ``'/ns/'``; raise ``ValueError`` if invalid."""
+    text = str(namespace).strip().strip('/')
+    if not text:
+        raise ValueError(f'--namespace: expected a non-empty name, got {namespace!r}')
+    for part in text.split('/'):
+        if not part or not (part[0].isalpha() or part[0] == '_') \
+                or not all(c.isalnum() or c == '_' for c in part):
+            raise ValueError(f'--namespace: {namespace!r} is not a valid ROS namespace '
+                             f'(letters, digits and _ per part, not starting with a digit)')
+    return '/' + text
+
+
+def ros_environment(domain_id=None, environ=None):
+    """
+    Environment of the node processes: the domain and localhost discovery.
+
+    Parameters
+    ----------
+    domain_id : int, optional
+        ``ROS_DOMAIN_ID`` to set (0..232); None keeps the inherited one.
+    environ : mapping, optional
+        Base environment; default ``os.environ``.
+
+    Returns
+    -------
+    dict
+        A copy with ``ROS_DOMAIN_ID`` (when given), ``ROS_AUTOMATIC_DISCOVERY_RANGE``
+        set to ``LOCALHOST`` unless already set, and ``PYTHONUNBUFFERED=1``.
+
+    """
+    env = dict(os.environ if environ is None else environ)
+    if domain_id is not None:
+        domain_id = int(domain_id)
+        if not 0 <= domain_id <= 232:
+            raise ValueError(f'--domain-id: expected 0..232, got {domain_id}')
+        env['ROS_DOMAIN_ID'] = str(domain_id)
+    if not env.get('ROS_AUTOMATIC_DISCOVERY_RANGE'):
+        env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def injector_available():
+    """Whether :mod:`flexarm_ros.nodes.injector` exists."""
+    try:
+        return importlib.util.find_spec(INJECTOR_MODULE) is not None
+    except (ImportError, ValueError):
+        return False
+
+
+def graph_node_names(per_node=None):
+    """
+    Names of the nodes to start, in start order (the controller last).
+
+    The controller closes the loop: the plant takes its first step only once
+    a ``torque_command`` publisher is matched, so starting the controller
+    after everything else is connected keeps the other nodes from missing
+    the first samples.
+
+    Parameters
+    ----------
+    per_node : dict, optional
+        ``{node: params}`` of :func:`scenario_parameters`; its nodes are
+        started, plus ``injector`` when its module exists.
+
+    Returns
+    -------
+    list of str
+
+    """
+    names = list(per_node) if per_node is not None else list(NODE_NAMES)
+    if 'injector' not in names and injector_available():
+        names.append('injector')
+    first = [n for n in ('plant', 'monitor', 'observer', 'controller')
+             if n in names and n != LAST_NODE]
+    rest = [n for n in names if n not in first and n != LAST_NODE]
+    return first + rest + ([LAST_NODE] if LAST_NODE in names else [])
+
+
+def node_command(name, params_file, namespace, python=None):
+    """Command line of one node process."""
+    return [python or sys.executable, '-m', f'flexarm_ros.nodes.{name}', '--ros-args',
+            '--params-file', os.fspath(params_file), '-r', f'__ns:={namespace}']
+
+
+def node_class(name):
+    """Return the node class (a ``FlexarmNode`` subclass) of ``flexarm_ros.nodes.<name>``."""
+    from flexarm_ros.nodes.common import FlexarmNode
+    module = importlib.import_module(f'flexarm_ros.nodes.{name}')
+    found = [obj for _, obj in inspect.getmembers(module, inspect.isclass)
+             if issubclass(obj, FlexarmNode) and obj is not FlexarmNode
+             and obj.__module__ == module.__name__]
+    if len(found) != 1:
+        raise OrchestratorError(f'flexarm_ros.nodes.{name}: expected one node class, found '
+                                f'{[c.__name__ for c in found]}')
+    return found[0]
+
+
+def available_executors():
+    """Names of :data:`EXECUTORS`."""
+    return tuple(EXECUTORS)
+
+
+def make_executor(name, context):
+    """Build the executor ``name`` of :data:`EXECUTORS` on ``context``."""
+    try:
+        factory = EXECUTORS[name]
+    except KeyError:
+        raise ValueError(f'executor: expected one of {", ".join(EXECUTORS)}, '
+                         f'got {name!r}') from None
+    return factory(context)
+
+
+def default_timeout(scenario, clock_mode='lockstep'):
+    """Wall-clock limit of a run [s]: generous for lockstep (the graph may run at 0.1x)."""
+    if clock_mode == 'realtime':
+        return scenario.duration + 120.0
+    return 120.0 + 20.0 * scenario.duration
+
+
+@dataclasses.dataclass
+class RunOptions:
+    """
+    How :class:`GraphRun` runs a scenario.
+
+    Attributes
+    ----------
+    mode : {'processes', 'in-process'}
+    executor : str
+        A key of :data:`EXECUTORS`: the executor of the in-process graph and
+        of the collector.
+    clock_mode : {'lockstep', 'realtime'}
+        The plant's ``clock_mode``.
+    integrator : {'rk4', 'euler'}
+        The plant's integrator.
+    namespace : str
+        Namespace of the nodes.
+    domain_id : int, optional
+        ``ROS_DOMAIN_ID`` of the run; None keeps the environment's.
+    timeout : float, optional
+        Wall-clock limit of the whole run [s]; None for :func:`default_timeout`.
+    start_timeout : float
+        Wall time for the nodes to come up [s].
+    stop_timeout : float
+        Wall time a node process gets to exit after SIGINT, then after
+        SIGTERM [s], before SIGKILL.
+    node_params : dict
+        ``{node: {parameter: value}}`` merged over the scenario's parameters
+        (e.g. ``{'plant': {'step_timeout': 0.2}}``).
+    collect : bool
+        Record the series; False subscribes to ``/diagnostics`` only (benchmarks).
+    output : file-like, optional
+        Where node output lines go (prefixed ``[name]``); None drops them.
+    python : str, optional
+        Interpreter of the node processes; default ``sys.executable``.
+
+    """
+
+    mode: str = 'processes'
+    executor: str = DEFAULT_EXECUTOR
+    clock_mode: str = 'lockstep'
+    integrator: str = 'rk4'
+    namespace: str = NAMESPACE
+    domain_id: object = None
+    timeout: object = None
+    start_timeout: float = 60.0
+    stop_timeout: float = 5.0
+    node_params: dict = dataclasses.field(default_factory=dict)
+    collect: bool = True
+    output: object = None
+    python: object = None
+
+    def check(self):
+        """Raise ``ValueError`` on an invalid option."""
+        if self.mode not in MODES:
+            raise ValueError(f'mode: expected one of {", ".join(MODES)}, got {self.mode!r}')
+        if self.executor not in EXECUTORS:
+            raise ValueError(f'executor: expected one of {", ".join(EXECUTORS)}, '
+                             f'got {self.executor!r}')
+        if self.clock_mode not in CLOCK_MODES:
+            raise ValueError(f'clock_mode: expected one of {", ".join(CLOCK_MODES)}, '
+                             f'got {self.clock_mode!r}')
+        if self.timeout is not None and not (self.timeout > 0 and math.isfinite(self.timeout)):
+            raise ValueError(f'--timeout: expected a finite number > 0 [s], got {self.timeout!r}')
+        normalize_namespace(self.namespace)
+        ros_environment(self.domain_id, {})
+
+
+@dataclasses.dataclass
+class RunResult:
+    """
+    What one run of the graph gave.
+
+    Attributes
+    ----------
+    status : str
+        ``'ok'``, ``'timeout'``, ``'failed'`` (a node died, the plant
+        diverged, the graph did not start) or ``'interrupted'``.
+    error : str or None
+        What went wrong.
+    series : dict of numpy.ndarray
+        Keyed as :data:`~flexarm_ros.core.simulator.SERIES`, one row per
+        sample that ran (all ``n_steps`` on success).
+    died : list of tuple
+        ``(node, exit code)`` of node processes that exited unasked.
+    exit_codes : dict
+        ``{node: exit code}`` after the shutdown (processes mode).
+    plant_status : dict
+        The key-values of the plant's last ``/diagnostics`` status
+        (``step_timeouts``, ``commands_missed``...), as strings.
+    graph : dict
+        Facts for the summary: mode, executor, clock mode, namespace, domain,
+        node names, step timeouts, missing samples, wall times, throughput.
+    signum : int or None
+        The signal of an ``'interrupted'`` run.
+
+    """
+
+    status: str
+    error: object
+    series: dict
+    died: list
+    exit_codes: dict
+    plant_status: dict
+    graph: dict
+    signum: object = None
+
+
+# ----------------------------------------------------------------------------
+# Node processes.
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent():
+    """In the child: get SIGTERM when the orchestrator dies (Linux); no-op elsewhere."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def _describe_exit(code):
+    if code is None:
+        return 'still running'
+    if code < 0:
+        try:
+            return f'exit code {code} ({signal.Signals(-code).name})'
+        except ValueError:
+            return f'exit code {code}'
+    return f'exit code {code}'
+
+
+class NodeProcess:
+    """
+    One node as a child process, its output kept (and forwarded, prefixed).
+
+    Parameters
+    ----------
+    name : str
+        Node name (the module ``flexarm_ros.nodes.<name>``).
+    command : list of str
+    env : dict
+    output : file-like, optional
+        Where the child's output lines go as ``[name] line``; None keeps them only.
+    tail : int
+        Output lines kept for error reports.
+
+    """
+
+    def __init__(self, name, command, env, output=None, tail=40):
+        self.name = name
+        self.command = list(command)
+        self.env = env
+        self.output = output
+        self.lines = collections.deque(maxlen=tail)
+        self.popen = None
+        self.expected_exit = False
+        self.starts = 0
+        self._reader = None
+
+    def start(self):
+        """Start (or restart) the process; returns self."""
+        if self.running:
+            raise OrchestratorError(f'{self.name}: already running (pid {self.popen.pid})')
+        self.expected_exit = False
+        kwargs = {}
+        if sys.platform.startswith('linux'):
+            kwargs['preexec_fn'] = _die_with_parent
+        self.popen = subprocess.Popen(
+            self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, start_new_session=True, **kwargs)
+        self.starts += 1
+        self._reader = threading.Thread(target=self._read, args=(self.popen.stdout,),
+                                        name=f'{self.name}-output', daemon=True)
+        self._reader.start()
+        return self
+
+    def _read(self, stream):
+        for raw in iter(stream.readline, b''):
+            line = raw.decode('utf-8', 'replace').rstrip('\n')
+            self.lines.append(line)
+            out = self.output
+            if out is not None:
+                try:
+                    out.write(f'[{self.name}] {line}\n')
+                    out.flush()
+                except (OSError, ValueError):
+                    pass
+        stream.close()
+
+    @property
+    def pid(self):
+        """Process id, or None before the start."""
+        return self.popen.pid if self.popen is not None else None
+
+    @property
+    def running(self):
+        """Whether the process was started and has not exited."""
+        return self.popen is not None and self.popen.poll() is None
+
+    @property
+    def returncode(self):
+        """Exit code (negative: killed by that signal), None while running."""
+        return self.popen.poll() if self.popen is not None else None
+
+    @property
+    def died(self):
+        """Whether the process exited without being asked to."""
+        return (self.popen is not None and not self.expected_exit
+                and self.popen.poll() is not None)
+
+    def send(self, sig, expected=True):
+        """Send ``sig``; ``expected`` marks the exit that follows as asked for."""
+        if expected:
+            self.expected_exit = True
+        if self.running:
+            try:
+                self.popen.send_signal(sig)
+            except ProcessLookupError:
+                pass
+
+    def kill(self, sig=signal.SIGKILL, wait=5.0):
+        """Kill the process (as a failure would: the exit is expected) and reap it."""
+        self.send(sig)
+        if self.popen is not None:
+            try:
+                self.popen.wait(wait)
+            except subprocess.TimeoutExpired:
+                pass
+        return self.returncode
+
+    def wait(self, timeout):
+        """Wait at most ``timeout`` s for the exit; returns the exit code or None."""
+        if self.popen is None:
+            return None
+        try:
+            return self.popen.wait(max(0.0, timeout))
+        except subprocess.TimeoutExpired:
+            return None
+
+    def join_output(self, timeout=1.0):
+        """Wait for the output reader to see the end of the child's output."""
+        if self._reader is not None:
+            self._reader.join(timeout)
+
+    def describe(self):
+        """``'<name> (pid N): exit code C'``."""
+        return f'{self.name} (pid {self.pid}): {_describe_exit(self.returncode)}'
+
+
+def stop_processes(processes, timeout=5.0):
+    """
+    Stop node processes: SIGINT, wait; SIGTERM, wait; then SIGKILL.
+
+    Parameters
+    ----------
+    processes : iterable of NodeProcess
+        The processes to stop (those never started are skipped).
+    timeout : float
+        Wall time each phase waits for all the processes [s].
+
+    Returns
+    -------
+    dict
+        ``{name: exit code}``; also records which phase ended each one in
+        ``'_phase'`` of the result (``{name: 'SIGINT' | 'SIGTERM' | 'SIGKILL'
+        | 'exited'}``).
+
+    """
+    procs = [p for p in processes if p.popen is not None]
+    phase = {}
+    for proc in procs:
+        if not proc.running:
+            phase[proc.name] = 'exited'
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        alive = [p for p in procs if p.running]
+        if not alive:
+            break
+        for proc in alive:
+            proc.send(sig)
+        deadline = time.monotonic() + (timeout if sig != signal.SIGKILL else 5.0)
+        for proc in alive:
+            if proc.wait(deadline - time.monotonic()) is not None:
+                phase[proc.name] = sig.name
+    for proc in procs:
+        proc.join_output()
+    codes = {p.name: p.returncode for p in procs}
+    codes['_phase'] = phase
+    return codes
+
+
+# ----------------------------------------------------------------------------
+# The collector.
+
+def align_unstamped(values, expected, start=0, window=5000, rtol=1e-9, atol=1e-15):
+    """
+    File unstamped samples under the steps whose recomputed value they equal.
+
+    The monitor publishes ``monitor/epsilon`` without a stamp, one message
+    per step it sees, in step order. Walking the messages in arrival order,
+    each goes to the first step at or after the previous match (within
+    ``window`` steps) whose ``expected`` value (recomputed from stamped data)
+    it equals; a step whose expected value is unknown (NaN) takes the
+    message when no known step within the window matches.
+
+    Parameters
+    ----------
+    values : sequence of float
+        The messages, in arrival order.
+    expected : numpy.ndarray, shape (n,)
+        The recomputed value of each step, NaN where unknown.
+    start : int
+        First candidate step.
+    window : int
+        Steps searched past the previous match.
+    rtol, atol : float
+        Tolerance of the comparison.
+
+    Returns
+    -------
+    numpy.ndarray of int, shape (len(values),)
+        The step of each message, -1 for none.
+
+    """
+    expected = np.asarray(expected, dtype=float)
+    n = expected.shape[0]
+    out = np.full(len(values), -1, dtype=np.int64)
+    ptr = start
+    for j, val in enumerate(values):
+        if ptr >= n:
+            break
+        stop = min(n, ptr + window)
+        seg = expected[ptr:stop]
+        close = np.abs(seg - val) <= atol + rtol * abs(val)
+        hits = np.flatnonzero(close)
+        if hits.size:
+            k = ptr + int(hits[0])
+        elif np.isnan(seg[0]):
+            k = ptr
+        else:
+            continue
+        out[j] = k
+        ptr = k + 1
+    return out
+
+
+class Collector(Node):
+    """
+    Records the graph's samples by step, and the plant's and monitor's statuses.
+
+    Parameters
+    ----------
+    scenario : flexarm_ros.core.scenario.Scenario
+        The run (``n_steps``, ``dt``; the model and events for the derived series).
+    namespace : str
+        Namespace of the graph.
+    context : rclpy.context.Context, optional
+    collect : bool
+        Subscribe to the series' topics; False listens to ``/diagnostics`` and
+        ``/clock`` only.
+    integrator : str
+        Recorded for the derived series (not used to recompute states).
+    depth : int, optional
+        History depth of the collector's subscriptions (reliability and
+        durability are the contract's): deep, so that a collector that falls
+        behind catches up instead of losing samples. Default ``n_steps + 100``
+        within 100..10000 (much deeper histories make the matching slow).
+    gate : bool
+        Hold the plant's start until :meth:`open_gate` (see there).
+    name : str
+        Node name.
+
+    """
+
+    def __init__(self, scenario, namespace=NAMESPACE, context=None, collect=True,
+                 depth=None, gate=True, name='collector'):
+        super().__init__(name, namespace=normalize_namespace(namespace), context=context,
+                         start_parameter_services=False)
+        self.scenario = scenario
+        self.n = int(scenario.n_steps)
+        self.dt = float(scenario.dt)
+        self.collect = collect
+        self.lock = threading.Lock()
+        ns = self.get_namespace().rstrip('/')
+        self.plant_status_name = f'{ns}/plant: plant'
+        self.monitor_status_name = f'{ns}/monitor: anomaly monitor'
+        n = self.n
+        self.data = {
+            'x': np.full((n, 8), np.nan), 'xhat': np.full((n, 8), np.nan),
+            'enc': np.full((n, 2), np.nan), 'tip': np.full((n, 1), np.nan),
+            'u': np.full((n, 2), np.nan), 'ref': np.full((n, 4), np.nan),
+            'applied': np.full((n, 2), np.nan),
+        }
+        self.counts = dict.fromkeys(COLLECTED, 0)
+        self.out_of_range = 0
+        self.eps = []
+        self.flags = []
+        self.last_k = {key: -1 for key in _STAMPED_KEYS}
+        self.first_sample_wall = None
+        self.last_sample_wall = None
+        self.plant_status = {}
+        self.plant_level = None
+        self.plant_message = None
+        self.complete_wall = None
+        self.completions = 0
+        self.failure = None
+        self.step_timeout_reports = 0
+        self.monitor_flags = []
+        self.monitor_status = {}
+        self.clock_count = 0
+        self.clock_ns = None
+        self.subs = {}
+        if depth is None:
+            depth = min(max(n + 100, 100), 10_000)
+        self.depth = int(depth)
+        if collect:
+            for key, (msg_type, topic, contract) in COLLECTED.items():
+                qos = QoSProfile(history=contract.history, depth=self.depth,
+                                 reliability=contract.reliability,
+                                 durability=contract.durability)
+                self.subs[key] = self.create_subscription(msg_type, topic,
+                                                          self._callback(key), qos)
+        self.subs['diag'] = self.create_subscription(
+            DiagnosticArray, Topics.DIAGNOSTICS, self.diagnostics_callback,
+            QoSProfile(history=DIAGNOSTICS_QOS.history, depth=1000,
+                       reliability=DIAGNOSTICS_QOS.reliability,
+                       durability=DIAGNOSTICS_QOS.durability))
+        self.subs['clock'] = self.create_subscription(Clock, Topics.CLOCK,
+                                                      self.clock_callback, CLOCK_QOS)
+        # The start gate: a reliable subscription to the best-effort ``encoders``
+        # never matches, and the plant does not take its first step while a
+        # subscriber it knows of is unmatched. :meth:`open_gate` removes it once
+        # every node is connected (the plant logs the incompatible QoS once).
+        self.gate = None
+        if gate:
+            self.gate = self.create_subscription(
+                JointState, Topics.ENCODERS, self._gate_callback,
+                QoSProfile(history=SENSOR_QOS.history, depth=1,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=SENSOR_QOS.durability),
+                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=_ignore))
+
+    # ------------------------------------------------------------------ callbacks
+
+    def _callback(self, key):
+        if key == 'eps':
+            return self.epsilon_callback
+        if key == 'flag':
+            return self.flag_callback
+        fields = {'x': ('position', 'velocity'), 'xhat': ('position', 'velocity'),
+                  'enc': ('position',), 'tip': ('position',), 'u': ('effort',),
+                  'ref': ('position', 'velocity'), 'applied': ('effort',)}[key]
+        arr = self.data[key]
+        n, dt = self.n, self.dt
+        counts, last = self.counts, self.last_k
+        two = len(fields) == 2
+
+        def callback(msg):
+            st = msg.header.stamp
+            k = index_from_ns(st.sec * 1_000_000_000 + st.nanosec, dt)
+            counts[key] += 1
+            now = time.monotonic()
+            if self.first_sample_wall is None:
+                self.first_sample_wall = now
+            self.last_sample_wall = now
+            if not 0 <= k < n:
+                self.out_of_range += 1
+                return
+            try:
+                if two:
+                    a = getattr(msg, fields[0])
+                    arr[k, :len(a)] = a
+                    arr[k, len(a):] = getattr(msg, fields[1])
+                else:
+                    arr[k] = getattr(msg, fields[0])
+            except ValueError:  # wrong sizes: leave the sample missing
+                arr[k] = np.nan
+                return
+            if k > last[key]:
+                last[key] = k
+        return callback
+
+    def _gate_callback(self, msg):
+        pass
+
+    def epsilon_callback(self, msg):
+        """Keep ``monitor/epsilon`` in arrival order."""
+        self.counts['eps'] += 1
+        self.eps.append(float(msg.data))
+
+    def flag_callback(self, msg):
+        """Keep ``monitor/flag`` in arrival order."""
+        self.counts['flag'] += 1
+        self.flags.append(int(msg.data))
+
+    def clock_callback(self, msg):
+        """Count ``/clock`` and keep the latest time."""
+        self.clock_count += 1
+        self.clock_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    def diagnostics_callback(self, msg):
+        """Follow the plant's status (completion, timeouts) and the monitor's flag changes."""
+        for status in msg.status:
+            if status.name == self.plant_status_name:
+                values = {kv.key: kv.value for kv in status.values}
+                with self.lock:
+                    self.plant_status = values
+                    self.plant_level = status.level
+                    self.plant_message = status.message
+                if status.message == 'run complete':
+                    self.completions += 1
+                    self.complete_wall = time.monotonic()
+                elif status.message.startswith('plant diverged'):
+                    self.failure = status.message
+                elif status.message == 'step timeout':
+                    self.step_timeout_reports += 1
+            elif status.name == self.monitor_status_name:
+                values = {kv.key: kv.value for kv in status.values}
+                self.monitor_status = values
+                stamp = msg.header.stamp
+                try:
+                    self.monitor_flags.append(
+                        (stamp.sec * 1_000_000_000 + stamp.nanosec, int(values['flag'])))
+                except (KeyError, ValueError):
+                    pass
+
+    # ------------------------------------------------------------------ state
+
+    def ready(self, last=None):
+        """
+        Whether every node but ``last`` reaches the collector.
+
+        The publishers of the nodes but ``last`` on the collected topics are
+        matched (without collection: known in the graph), and the graph knows
+        the subscriptions of the observer, the controller and the monitor.
+        """
+        ns = self.get_namespace().rstrip('/')
+        keys = [key for key in _READY_KEYS if _PUBLISHER[key] != last]
+        if self.collect:
+            if not all(self.subs[key].get_publisher_count() >= 1 for key in keys):
+                return False
+        elif not all(self.count_publishers(f'{ns}/{COLLECTED[key][1]}') >= 1 for key in keys):
+            return False
+        enc = (int(self.collect) + int(self.gate is not None) + int(last != 'observer')
+               + int(last != 'monitor'))
+        est = int(last != 'controller') + int(last != 'monitor')
+        return (self.count_subscribers(f'{ns}/{Topics.ENCODERS}') >= enc
+                and self.count_subscribers(f'{ns}/{Topics.ESTIMATED_ENCODERS}') >= est)
+
+    def open_gate(self):
+        """Destroy the gate subscription: the plant may start stepping."""
+        if self.gate is not None:
+            self.destroy_subscription(self.gate)
+            self.gate = None
+
+    @property
+    def plant_steps(self):
+        """The plant's ``k`` in its last status, or -1."""
+        try:
+            return int(self.plant_status.get('k', -1))
+        except ValueError:
+            return -1
+
+    @property
+    def step_timeouts(self):
+        """Lockstep step timeouts counted by the plant (its last status), or None."""
+        try:
+            return int(self.plant_status['step_timeouts'])
+        except (KeyError, ValueError):
+            return None
+
+    def missing(self):
+        """Missing samples per stamped key, and unfiled epsilon/flag messages."""
+        out = {key: int(np.count_nonzero(np.isnan(arr[:, 0]))) for key, arr in self.data.items()}
+        out['eps'] = max(0, self.n - len(self.eps))
+        out['flag'] = max(0, self.n - len(self.flags))
+        return out
+
+    def all_in(self):
+        """Whether every step of every collected topic is in."""
+        if not self.collect:
+            return False
+        if min(len(self.eps), len(self.flags)) < self.n:
+            return False
+        return all(self.last_k[key] == self.n - 1
+                   and not np.isnan(self.data[key][:, 0]).any() for key in _STAMPED_KEYS)
+
+    def samples_done(self):
+        """Count the leading steps the run covers (1 + the last step of ``sim/state``)."""
+        return self.last_k['x'] + 1
+
+    # ------------------------------------------------------------------ series
+
+    def series(self, n=None):
+        """
+        Assemble the series of the first ``n`` steps (default all) as the simulator does.
+
+        Returns
+        -------
+        dict of numpy.ndarray
+            Keyed as :data:`SERIES`; missing samples are NaN (``flag`` holds
+            the last known value, ``dls`` False).
+
+        """
+        n = self.n if n is None else int(n)
+        sc = self.scenario
+        p = sc.model
+        d = {key: arr[:n].copy() for key, arr in self.data.items()}
+        out = {'t': np.arange(n) * self.dt}
+        out['x'] = d['x']
+        out['xhat'] = d['xhat']
+        out['y'] = np.hstack([d['enc'], d['tip']])
+        out['u'] = d['u']
+        out['ref'] = d['ref']
+        u_ext = np.zeros((n, 2))
+        sim = Simulation.from_scenario(sc)
+        rows = sim.perturbations.collision_rows
+        if rows.shape[0]:
+            zero = np.zeros(2)
+            t = out['t']
+            for k in range(n):
+                if np.any((rows[:, 0] <= t[k]) & (t[k] < rows[:, 1])):
+                    if np.isnan(d['x'][k, 0]):
+                        u_ext[k] = np.nan
+                        continue
+                    mask = active_collisions(t[k], rows)
+                    u_ext[k] = collision_force(d['x'][k], zero, rows, mask, p)[1]
+        out['u_motor'] = d['applied'] - u_ext
+        out['u_ext'] = u_ext
+        # epsilon and flag: filed under the step whose recomputed epsilon they equal
+        expected = np.full(n, np.nan)
+        for k in range(n):
+            if not (np.isnan(d['enc'][k, 0]) or np.isnan(d['xhat'][k, 0])):
+                expected[k] = monitor_epsilon(d['enc'][k], clamped_angles(d['xhat'][k], p))
+        eps_vals = list(self.eps)
+        flag_vals = list(self.flags)
+        steps = align_unstamped(eps_vals, expected)
+        eps = np.full(n, np.nan)
+        flag = np.zeros(n, dtype=np.int8)
+        known = np.zeros(n, dtype=bool)
+        for j, k in enumerate(steps):
+            if k >= 0:
+                eps[k] = eps_vals[j]
+                if j < len(flag_vals):
+                    flag[k] = flag_vals[j]
+                    known[k] = True
+        last = 1
+        for k in range(n):  # a step without a flag message keeps the last flag
+            if known[k]:
+                last = int(flag[k])
+            else:
+                flag[k] = last
+        out['epsilon'] = eps
+        out['flag'] = flag
+        out['lambda_min'], out['dls'] = self._observer_health(d, n)
+        self.unfiled = int(np.count_nonzero(steps < 0))
+        return {key: out[key] for key in SERIES}
+
+    def _observer_health(self, d, n):
+        """``lambda_min`` and ``dls`` of the observer steps from the collected estimates."""
+        sc = self.scenario
+        lam = np.full(n, np.nan)
+        dls = np.zeros(n, dtype=np.bool_)
+        obs = sc.observer
+        field = FIELDS[obs.field]
+        gamma = np.asarray(obs.gamma, dtype=float)
+        kp = np.asarray(sc.controller.kp, dtype=float)
+        kd = np.asarray(sc.controller.kd, dtype=float)
+        y = np.hstack([d['enc'], d['tip']])
+        for k in range(n):
+            xh, u, ref = d['xhat'][k], d['u'][k], d['ref'][k]
+            if np.isnan(xh[0]) or np.isnan(y[k, 0]) or np.isnan(y[k, 2]) \
+                    or np.isnan(u[0]) or np.isnan(ref[0]):
+                continue
+            _, lam[k], dls[k] = observer_step(xh, y[k], u, ref, self.dt, field, gamma,
+                                              float(obs.eta), float(obs.sigma), kp, kd,
+                                              sc.model)
+        return lam, dls
+
+
+# ----------------------------------------------------------------------------
+# The run.
+
+class GraphRun:
+    """
+    One run of a scenario on the node graph (processes or in-process), with its collector.
+
+    Use as a context manager, or :meth:`start`, :meth:`wait`, :meth:`stop` and
+    :meth:`result`; :func:`run_graph` does all of it.
+
+    Parameters
+    ----------
+    scenario : flexarm_ros.core.scenario.Scenario
+    options : RunOptions, optional
+    workdir : str, optional
+        Where the parameter file goes; default a temporary directory removed by :meth:`stop`.
+
+    """
+
+    def __init__(self, scenario, options=None, workdir=None):
+        self.scenario = scenario
+        self.options = options or RunOptions()
+        self.options.check()
+        opts = self.options
+        self.namespace = normalize_namespace(opts.namespace)
+        self.per_node = scenario_parameters(scenario, opts.clock_mode, opts.integrator)
+        # the plant must wait for the controller, started last, not start on its own
+        plant = self.per_node.setdefault('plant', {})
+        plant['start_delay'] = max(float(plant.get('start_delay', 0.0)),
+                                   float(opts.start_timeout))
+        for node, params in opts.node_params.items():
+            self.per_node.setdefault(node, {}).update(params)
+        self.names = graph_node_names(self.per_node)
+        self._tmp = None
+        if workdir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix='flexarm-run-')
+            workdir = self._tmp.name
+        self.workdir = workdir
+        self.params_file = write_params_file(
+            os.path.join(workdir, 'params.yaml'),
+            {name: self.per_node.get(name, {}) for name in self.names}, self.namespace)
+        self.env = ros_environment(opts.domain_id)
+        self.processes = {}
+        self.nodes = {}
+        self.context = None
+        self.executor = None
+        self.collector = None
+        self.status = None
+        self.error = None
+        self.died = []
+        self.exit_codes = {}
+        self.start_wall = None
+        self.plant_start_wall = None
+        self.end_wall = None
+        self._thread = None
+        self._spin_errors = []
+        self._stop_spin = threading.Event()
+        self._stopped = False
+        self.deadline = None
+
+    # ------------------------------------------------------------------ start
+
+    def __enter__(self):
+        self.start()
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+        return False
+
+    def start(self):
+        """
+        Start the collector, the nodes (the controller last), open the gate; return once stepping.
+
+        Raises
+        ------
+        OrchestratorError
+            When a node dies or the graph does not come up within ``start_timeout``.
+
+        """
+        opts = self.options
+        self.start_wall = time.monotonic()
+        timeout = opts.timeout if opts.timeout is not None else \
+            default_timeout(self.scenario, opts.clock_mode)
+        self.deadline = self.start_wall + timeout
+        self.context = Context()
+        kwargs = {'context': self.context,
+                  'signal_handler_options': SignalHandlerOptions.NO}
+        if opts.mode == 'in-process' and opts.output is None:
+            # quiet: the in-process nodes log errors only
+            kwargs['args'] = ['flexarm-run', '--ros-args', '--log-level', 'error']
+        if opts.domain_id is not None:
+            kwargs['domain_id'] = int(opts.domain_id)
+        elif os.environ.get('ROS_DOMAIN_ID'):
+            kwargs['domain_id'] = int(os.environ['ROS_DOMAIN_ID'])
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE',
+                              self.env['ROS_AUTOMATIC_DISCOVERY_RANGE'])
+        rclpy.init(**kwargs)
+        self.executor = make_executor(opts.executor, self.context)
+        self.collector = Collector(self.scenario, self.namespace, self.context,
+                                   collect=opts.collect)
+        self.executor.add_node(self.collector)
+        self._thread = threading.Thread(target=self._spin, name='flexarm-run-spin',
+                                        daemon=True)
+        self._thread.start()
+        first = [n for n in self.names if n != LAST_NODE]
+        col = self.collector
+        for name in first:
+            self._start_node(name)
+        start_limit = min(self.deadline, time.monotonic() + opts.start_timeout)
+        self._wait(lambda: col.ready(LAST_NODE), start_limit,
+                   f'the nodes {", ".join(first)} to come up')
+        if LAST_NODE in self.names:
+            self._start_node(LAST_NODE)
+            start_limit = min(self.deadline, time.monotonic() + opts.start_timeout)
+            self._wait(col.ready, start_limit, f'the {LAST_NODE} to come up')
+        time.sleep(_SETTLE)  # the node-to-node links match like the collector's did
+        self.plant_start_wall = time.monotonic()
+        col.open_gate()
+        start_limit = min(self.deadline, time.monotonic() + opts.start_timeout)
+        self._wait(self._plant_started, start_limit, 'the plant to start stepping')
+        return self
+
+    def _plant_started(self):
+        col = self.collector
+        return col.clock_count > 0 or col.last_k['x'] >= 0 or col.completions > 0
+
+    def _node_args(self):
+        return ['--ros-args', '--params-file', self.params_file, '-r',
+                f'__ns:={self.namespace}']
+
+    def _start_node(self, name):
+        opts = self.options
+        if opts.mode == 'processes':
+            proc = self.processes.get(name)
+            if proc is None:
+                proc = NodeProcess(name, node_command(name, self.params_file, self.namespace,
+                                                      opts.python), self.env, opts.output)
+                self.processes[name] = proc
+            proc.start()
+            self._note(f'started {name} (pid {proc.pid})')
+            return proc
+        cls = node_class(name)
+        try:
+            node = cls(context=self.context, cli_args=self._node_args())
+        except Exception as exc:  # noqa: B902 - any failure of a node constructor
+            raise OrchestratorError(f'node {name} failed to start: '
+                                    f'{type(exc).__name__}: {exc}') from exc
+        self.nodes[name] = node
+        self.executor.add_node(node)
+        return node
+
+    def _note(self, text):
+        out = self.options.output
+        if out is not None:
+            try:
+                out.write(f'[flexarm-run] {text}\n')
+                out.flush()
+            except (OSError, ValueError):
+                pass
+
+    def _spin(self):
+        # spin_once in a loop, not spin(): EventsExecutor.spin() busy-waits (100 % of a
+        # core when idle, rclpy 7.1) and does not return on shutdown from another thread.
+        executor, context, stop = self.executor, self.context, self._stop_spin
+        try:
+            while not stop.is_set() and context.ok():
+                executor.spin_once(timeout_sec=_SPIN_TIMEOUT)
+        except ExternalShutdownException:
+            pass
+        except Exception as exc:  # noqa: B902 - reported by check()
+            self._spin_errors.append(exc)
+
+    def _wait(self, condition, deadline, what):
+        while not condition():
+            self.check()
+            if time.monotonic() >= deadline:
+                raise OrchestratorError(f'timed out after '
+                                        f'{time.monotonic() - self.start_wall:.1f} s waiting '
+                                        f'for {what}')
+            time.sleep(_POLL)
+
+    def check(self):
+        """Raise :class:`OrchestratorError` if a node process died or a callback raised."""
+        if self._spin_errors:
+            exc = self._spin_errors[0]
+            raise OrchestratorError(f'a callback raised {type(exc).__name__}: {exc}') from exc
+        dead = [p for p in self.processes.values() if p.died]
+        if dead:
+            for proc in dead:
+                proc.expected_exit = True
+                proc.join_output(0.5)
+                self.died.append((proc.name, proc.returncode))
+            text = '; '.join(f'node {p.name} died ({_describe_exit(p.returncode)})'
+                             for p in dead)
+            tails = ''.join(f'\n--- last output of {p.name}:\n' + '\n'.join(list(p.lines)[-10:])
+                            for p in dead if p.lines)
+            raise OrchestratorError(text + tails)
+        return True
+
+    # ------------------------------------------------------------------ process control
+
+    def kill(self, name, sig=signal.SIGKILL):
+        """Kill a node process (a failure injected on purpose: not reported as a death)."""
+        return self.processes[name].kill(sig)
+
+    def restart(self, name):
+        """Start a node process again (after :meth:`kill` or an exit)."""
+        proc = self.processes[name]
+        if proc.running:
+            raise OrchestratorError(f'{name}: still running')
+        return proc.start()
+
+    # ------------------------------------------------------------------ run loop
+
+    def finished(self):
+        """Whether the run is over: the plant completed and the samples are in."""
+        col = self.collector
+        if col.failure is not None:
+            return True
+        if col.all_in():
+            return True
+        if col.completions == 0:
+            return False
+        if not col.collect:
+            return True
+        return time.monotonic() - col.complete_wall >= _GRACE
+
+    def wait(self, condition=None):
+        """
+        Wait for the end of the run (or ``condition()``), a death or the deadline.
+
+        Returns the status (``'ok'``, ``'timeout'``, ``'failed'``) and sets
+        :attr:`status` and :attr:`error`; a KeyboardInterrupt propagates.
+
+        """
+        condition = condition or self.finished
+        try:
+            self._wait(condition, self.deadline, 'the run to complete')
+        except OrchestratorError as exc:
+            self.status = 'timeout' if str(exc).startswith('timed out') else 'failed'
+            self.error = str(exc)
+            return self.status
+        self.end_wall = time.monotonic()
+        if self.collector.failure is not None:
+            self.status, self.error = 'failed', self.collector.failure
+        else:
+            self.status = 'ok'
+        return self.status
+
+    def stop(self):
+        """Stop the nodes (SIGINT, SIGTERM, SIGKILL), the executor and the context; idempotent."""
+        if self._stopped:
+            return self.exit_codes
+        self._stopped = True
+        if self.end_wall is None:
+            self.end_wall = time.monotonic()
+        if self.processes:
+            codes = stop_processes(self.processes.values(), self.options.stop_timeout)
+            self.stop_phases = codes.pop('_phase')
+            self.exit_codes = codes
+        self._stop_spin.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        if self.executor is not None:
+            for node in self.nodes.values():
+                try:
+                    self.executor.remove_node(node)
+                except Exception:  # noqa: B902 - best effort at shutdown
+                    pass
+            try:
+                self.executor.shutdown(timeout_sec=5.0)
+            except Exception:  # noqa: B902
+                pass
+        if self.context is not None:
+            rclpy.try_shutdown(context=self.context)
+        for node in list(self.nodes.values()) + [self.collector]:
+            try:
+                if node is not None:
+                    node.destroy_node()
+            except Exception:  # noqa: B902
+                pass
+        if self._tmp is not None:
+            self._tmp.cleanup()
+        return self.exit_codes
+
+    # ------------------------------------------------------------------ result
+
+    def graph_facts(self):
+        """Mode, executor, nodes, timings, timeouts and missing samples, for the summary."""
+        col = self.collector
+        opts = self.options
+        facts = {
+            'mode': opts.mode, 'executor': opts.executor, 'clock_mode': opts.clock_mode,
+            'namespace': self.namespace, 'domain_id': self.env.get('ROS_DOMAIN_ID'),
+            'nodes': list(self.names),
+            'injector': 'injector' in self.names,
+        }
+        if col is None:
+            return facts
+        status = dict(col.plant_status)
+        facts['step_timeouts'] = col.step_timeouts
+        for key in ('commands_on_time', 'commands_missed', 'rejected_commands',
+                    'stale_commands'):
+            if key in status:
+                try:
+                    facts[key] = int(status[key])
+                except ValueError:
+                    facts[key] = status[key]
+        if 'sim_seconds_per_wall_second' in status:
+            try:
+                facts['plant_sim_seconds_per_wall_second'] = float(
+                    status['sim_seconds_per_wall_second'])
+            except ValueError:
+                pass
+        done = col.samples_done()
+        if col.first_sample_wall is not None and col.last_sample_wall is not None:
+            wall = col.last_sample_wall - col.first_sample_wall
+            facts['stepping_wall_time'] = round(wall, 3)
+            if wall > 0 and done > 1:
+                facts['sim_seconds_per_wall_second'] = round((done - 1) * col.dt / wall, 4)
+        if self.start_wall is not None and self.end_wall is not None:
+            facts['wall_time'] = round(self.end_wall - self.start_wall, 3)
+        if col.collect:
+            facts['missing_samples'] = {k: v for k, v in col.missing().items() if v}
+        if 'samples' in col.monitor_status:
+            facts['monitor_samples'] = int(col.monitor_status['samples'])
+        facts['out_of_range_samples'] = col.out_of_range
+        return facts
+
+    def result(self):
+        """Return the :class:`RunResult` (after :meth:`wait`; :meth:`stop` may come before)."""
+        col = self.collector
+        series = {}
+        if col is not None and col.collect:
+            n = col.n if self.status == 'ok' else col.samples_done()
+            series = col.series(n)
+        graph = self.graph_facts()
+        if col is not None and col.collect:
+            graph['unfiled_monitor_messages'] = getattr(col, 'unfiled', 0)
+        return RunResult(status=self.status or 'failed', error=self.error, series=series,
+                         died=list(self.died), exit_codes=dict(self.exit_codes),
+                         plant_status=dict(col.plant_status) if col is not None else {},
+                         graph=graph, signum=getattr(self, 'signum', None))
+
+
+class Interrupted(Exception):
+    """SIGINT or SIGTERM arrived (raised in the main thread by :func:`interrupt_on_signals`)."""
+
+    def __init__(self, signum):
+        super().__init__(f'interrupted by {signal.Signals(signum).name}')
+        self.signum = signum
+
+
+def interrupt_on_signals():
+    """
+    Make the first SIGINT or SIGTERM raise :class:`Interrupted`, and ignore later ones.
+
+    The shutdown that follows the first signal is then not cut short. Call
+    from the main thread; returns the previous handlers.
+    """
+    seen = []
+
+    def handler(signum, frame):
+        if not seen:
+            seen.append(signum)
+            raise Interrupted(signum)
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, handler)
+    return previous
+
+
+def run_graph(scenario, options=None):
+    """
+    Run ``scenario`` on the node graph and collect its series.
+
+    Parameters
+    ----------
+    scenario : flexarm_ros.core.scenario.Scenario
+        The run.
+    options : RunOptions, optional
+        How to run it; default :class:`RunOptions()`.
+
+    Returns
+    -------
+    RunResult
+        ``status`` ``'interrupted'`` after :class:`Interrupted` or
+        KeyboardInterrupt (the graph is shut down first).
+
+    """
+    run = GraphRun(scenario, options)
+    try:
+        try:
+            run.start()
+        except OrchestratorError as exc:
+            run.status = 'timeout' if str(exc).startswith('timed out') else 'failed'
+            run.error = str(exc)
+        else:
+            run.wait()
+    except (Interrupted, KeyboardInterrupt) as exc:
+        run.status = 'interrupted'
+        run.error = str(exc) or 'interrupted'
+        run.signum = getattr(exc, 'signum', signal.SIGINT)
+    finally:
+        run.stop()
+    return run.result()

@@ -1,0 +1,362 @@
+"""
+The orchestrator (``flexarm-run``): the whole graph against the offline simulator.
+
+The node graph runs through :func:`flexarm_ros.orchestrator.run_graph` in
+lockstep, as separate processes and in one process, on shortened versions of
+the paper's scenarios; the collected series must equal
+``Simulation.from_scenario(sc).run()`` (states to 1e-9) and the monitor must
+detect the events within the bounds of ``test_paper.py``. Killed node
+processes, a node that dies, bad input and Ctrl-C are checked through the
+API and through the command line. DDS is isolated: a domain of the test
+run's own, localhost discovery (``ros_helpers.isolate_dds``).
+"""
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from ros_helpers import isolate_dds, wait_for
+
+from flexarm_ros.core.metrics import summarize
+from flexarm_ros.core.scenario import apply_overrides, load_scenario
+from flexarm_ros.core.simulator import SERIES, Simulation
+from flexarm_ros.orchestrator import (
+    align_unstamped, EXECUTORS, graph_node_names, GraphRun, node_command,
+    normalize_namespace, ros_environment, run_graph, RunOptions)
+
+DOMAIN = isolate_dds()
+
+# actuator_fault converges (flag 1 -> 2) at 1.96 s: the fault moved from 12 s to
+# 4 s is detected at 7.08 s offline, so an 8 s run shows 1 -> 2 -> 3.
+FAULT = ['duration=8', 'events[0].start=4']
+# collisions with O1 at 3-5 s and O2e at 10-12 s: detected at 5.28 s and 11.83 s.
+COLLISIONS = ['duration=13', 'events[0].start=3', 'events[0].end=5',
+              'events[1].start=10', 'events[1].end=12']
+TOL = 1e-9
+#: Commands the collector may miss at the start: the controller, started last,
+#: can match the plant before the collector (see the orchestrator's notes).
+START_RACE = 3
+#: Share of the samples of a best-effort stream (sim/state, estimated_state, the
+#: sensors) the collector may lose on a loaded machine; the loop itself loses none.
+BEST_EFFORT_LOSS = 0.01
+
+
+def _scenario(name, overrides):
+    return apply_overrides(load_scenario(name), overrides)
+
+
+@pytest.fixture(scope='module')
+def offline():
+    """Offline runs of the scenarios, computed once."""
+    cache = {}
+
+    def get(name, overrides):
+        key = (name, tuple(overrides))
+        if key not in cache:
+            sc = _scenario(name, overrides)
+            sim = Simulation.from_scenario(sc)
+            cache[key] = (sc, sim, sim.run())
+        return cache[key]
+    return get
+
+
+def _check_series(result, ref):
+    """Compare the collected series with the offline ones; return the largest state difference."""
+    series = result.series
+    assert set(series) == set(SERIES)
+    n = len(ref['t'])
+    assert all(len(v) == n for v in series.values())
+    worst = 0.0
+    for key in ('x', 'xhat', 'y', 'u', 'ref', 'u_motor', 'u_ext', 'epsilon'):
+        got = np.asarray(series[key], dtype=float).reshape(n, -1)
+        want = np.asarray(ref[key], dtype=float).reshape(n, -1)
+        missing = np.flatnonzero(np.isnan(got[:, 0]))
+        if key in ('u', 'ref'):  # reliable topics: nothing lost after the start
+            assert missing.size == 0 or missing[-1] < START_RACE, (key, missing[:10])
+        elif key != 'epsilon':  # best effort: the collector may lose a few samples
+            assert missing.size <= BEST_EFFORT_LOSS * n, (
+                f'{key}: {missing.size} samples missing: {missing[:20]}', result.graph)
+        ok = ~np.isnan(got[:, 0])
+        diff = np.max(np.abs(got[ok] - want[ok]))
+        assert diff <= TOL, f'max |{key} - offline| = {diff:.3g}'
+        if key in ('x', 'xhat'):
+            worst = max(worst, diff)
+    np.testing.assert_array_equal(series['t'], ref['t'])
+    have = ~np.isnan(series['lambda_min'])
+    np.testing.assert_array_equal(series['dls'][have], ref['dls'][have])
+    # lambda_min comes out of a bisection: agreement to its tolerance, not to the bit
+    np.testing.assert_allclose(series['lambda_min'][have], ref['lambda_min'][have],
+                               rtol=1e-3, atol=1e-5)
+    return worst
+
+
+def _check_detected(series, sim, sc):
+    """Every event detected with the bounds of test_paper.py; no alarm before."""
+    summary = summarize(series, sim.events, sc.dt, sc.name)
+    for event in summary['events']:
+        bound = 5.0 if event['kind'] == 'actuator_fault' else 4.0
+        assert event['detected'], summary['flag_switches']
+        assert sc.monitor.dwell <= event['detection_delay'] <= bound, event
+    assert not summary['flag3_before_first_event']
+    assert summary['false_alarms']['count'] == 0
+    return summary
+
+
+# ----------------------------------------------------------------------------
+# Pieces.
+
+def test_start_order_and_commands(tmp_path):
+    names = graph_node_names({'plant': {}, 'observer': {}, 'controller': {}, 'monitor': {}})
+    assert names[0] == 'plant' and names[-1] == 'controller'
+    assert set(names) >= {'plant', 'observer', 'controller', 'monitor'}
+    cmd = node_command('observer', tmp_path / 'p.yaml', '/arm2', python='py')
+    assert cmd == ['py', '-m', 'flexarm_ros.nodes.observer', '--ros-args', '--params-file',
+                   str(tmp_path / 'p.yaml'), '-r', '__ns:=/arm2']
+
+
+@pytest.mark.parametrize('given, expected', [
+    ('flexarm', '/flexarm'), ('/arm2/', '/arm2'), ('robots/arm_1', '/robots/arm_1')])
+def test_namespace(given, expected):
+    assert normalize_namespace(given) == expected
+
+
+@pytest.mark.parametrize('bad', ['', '/', '9arm', 'arm-2', 'a//b'])
+def test_bad_namespace(bad):
+    with pytest.raises(ValueError, match='namespace'):
+        normalize_namespace(bad)
+
+
+def test_environment_of_the_nodes():
+    env = ros_environment(17, {'PATH': '/bin'})
+    assert env['ROS_DOMAIN_ID'] == '17' and env['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'LOCALHOST'
+    kept = ros_environment(None, {'ROS_DOMAIN_ID': '5', 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'SUBNET'})
+    assert kept['ROS_DOMAIN_ID'] == '5' and kept['ROS_AUTOMATIC_DISCOVERY_RANGE'] == 'SUBNET'
+    with pytest.raises(ValueError, match='domain-id'):
+        ros_environment(300, {})
+
+
+def test_options_are_checked():
+    for kwargs, match in (({'mode': 'threads'}, 'mode'), ({'executor': 'x'}, 'executor'),
+                          ({'clock_mode': 'fast'}, 'clock_mode'), ({'timeout': -1.0}, 'timeout')):
+        with pytest.raises(ValueError, match=match):
+            RunOptions(**kwargs).check()
+
+
+def test_unstamped_samples_are_filed_by_value():
+    expected = np.array([0.5, 0.4, np.nan, 0.3, 0.2, 0.1, 0.05])
+    # step 1 lost by the monitor, step 2 unknown to the collector, step 6 not yet in
+    steps = align_unstamped([0.5, 0.3000000000001, 0.2, 0.1], expected)
+    np.testing.assert_array_equal(steps, [0, 3, 4, 5])
+    steps = align_unstamped([0.5, 0.77, 0.4], expected)  # a value matching nothing
+    np.testing.assert_array_equal(steps, [0, -1, 1])
+    np.testing.assert_array_equal(align_unstamped([0.4, 0.9], expected), [1, 2])
+
+
+# ----------------------------------------------------------------------------
+# The graph against the offline simulator.
+
+@pytest.mark.slow
+def test_separate_processes_match_the_offline_run(offline, record_property):
+    sc, sim, ref = offline('actuator_fault', FAULT)
+    result = run_graph(sc, RunOptions(mode='processes'))
+    assert result.status == 'ok', result.error
+    graph = result.graph
+    assert graph['nodes'][-1] == 'controller' and graph['mode'] == 'processes'
+    assert graph['step_timeouts'] == 0, graph
+    worst = _check_series(result, ref)
+    _check_detected(result.series, sim, sc)
+    # a clean shutdown: every node ended on SIGINT with status 0
+    assert result.died == []
+    assert all(code == 0 for code in result.exit_codes.values()), result.exit_codes
+    speed = graph.get('sim_seconds_per_wall_second')
+    record_property('processes_sim_seconds_per_wall_second', speed)
+    print(f'processes: {speed} sim s per wall s, max |x - offline| = {worst:.3g}, '
+          f'missing at the collector: {graph.get("missing_samples")} (eps: lost by the monitor)')
+
+
+@pytest.mark.slow
+def test_one_process_matches_the_offline_run(offline, record_property):
+    sc, sim, ref = offline('actuator_fault', FAULT)
+    result = run_graph(sc, RunOptions(mode='in-process', namespace='inproc'))
+    assert result.status == 'ok', result.error
+    _check_series(result, ref)
+    assert result.graph['step_timeouts'] == 0
+    _check_detected(result.series, sim, sc)
+    assert result.exit_codes == {}
+    record_property('in_process_sim_seconds_per_wall_second',
+                    result.graph.get('sim_seconds_per_wall_second'))
+
+
+@pytest.mark.slow
+def test_collisions_detected_in_one_process(offline):
+    sc, sim, ref = offline('collisions', COLLISIONS)
+    result = run_graph(sc, RunOptions(mode='in-process', namespace='collide'))
+    assert result.status == 'ok', result.error
+    _check_series(result, ref)
+    summary = _check_detected(result.series, sim, sc)
+    assert [e['kind'] for e in summary['events']] == ['collision', 'collision']
+
+
+# ----------------------------------------------------------------------------
+# Failures.
+
+def _flag_changes(collector, start=0):
+    flags = collector.flags[start:]
+    return [f for i, f in enumerate(flags) if i == 0 or f != flags[i - 1]]
+
+
+@pytest.mark.slow
+def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_property):
+    """SIGKILL the controller, then the observer; restart each; the loop closes again."""
+    # the flag reaches 2 at 0.96 s with a 0.5 s dwell; offline, an observer restarted
+    # from initial_estimate at 1.4-1.7 s brings the flag 2 -> 3 -> 2 by 3.2 s
+    sc = _scenario('actuator_fault', ['duration=5', 'events=[]', 'monitor.dwell=0.5'])
+    opts = RunOptions(mode='processes', namespace='kill',
+                      node_params={'plant': {'step_timeout': 0.1}})
+    with GraphRun(sc, opts) as run:
+        col = run.collector
+        wait_for(lambda: run.check() and 2 in col.flags, 120.0, 'flag 2 (converged)')
+        for victim, at in (('controller', 0.0), ('observer', 1.4)):
+            wait_for(lambda: run.check() and col.last_k['x'] * sc.dt >= at, 120.0,
+                     f'sim time {at} s')
+            run.kill(victim)
+            clock0, timeouts0 = col.clock_ns, col.step_timeout_reports
+            # the plant keeps stepping (with the held command) and counting timeouts
+            wait_for(lambda: run.check() and col.step_timeout_reports >= timeouts0 + 5,
+                     30.0, f'step timeouts with the {victim} dead')
+            assert col.clock_ns > clock0 and run.processes['plant'].running
+            flags_before = len(col.flags)
+            run.restart(victim)
+            # the loop closes again: commands for new samples
+            k0 = col.last_k['u']
+            wait_for(lambda: run.check() and col.last_k['u'] > k0 + 100, 120.0,
+                     f'commands after the {victim} restart')
+        assert run.wait() == 'ok', run.error
+        # the restarted observer starts from initial_estimate; the monitor is not reset
+        changes = _flag_changes(col, flags_before)
+        # the monitor's own account: its /diagnostics status at every flag change
+        stamped = [(round(ns * 1e-9, 3), f) for i, (ns, f) in enumerate(col.monitor_flags)
+                   if i == 0 or f != col.monitor_flags[i - 1][1]]
+        record_property('flags_after_observer_restart', changes)
+        record_property('monitor_flag_changes', stamped)
+        print(f'flag after the observer restart: {changes}; monitor flag changes (t, flag): '
+              f'{stamped}; {col.step_timeouts} step timeouts in all')
+        assert changes[0] == 2 and changes[-1] == 2, changes
+        assert col.step_timeouts >= 10
+        x, xhat = col.data['x'], col.data['xhat']
+        err = np.abs(x[-1, :2] - xhat[-1, :2])
+        assert np.all(err < 0.05), err
+    assert run.died == []
+
+
+def test_a_node_that_fails_to_start_fails_the_run():
+    sc = _scenario('actuator_fault', ['duration=1', 'events[0].start=0.5'])
+    opts = RunOptions(mode='processes', namespace='bad',
+                      node_params={'monitor': {'monitor.dwell': -1.0}}, start_timeout=60.0)
+    result = run_graph(sc, opts)
+    assert result.status == 'failed'
+    assert 'node monitor died (exit code 1)' in result.error
+    assert result.died == [('monitor', 1)]
+    assert 'monitor.dwell' in result.error  # the tail of its output names the parameter
+
+
+# ----------------------------------------------------------------------------
+# The command line.
+
+def _cli(*args, **kwargs):
+    return subprocess.run([sys.executable, '-m', 'flexarm_ros.cli.run', *args],
+                          capture_output=True, text=True, timeout=120, **kwargs)
+
+
+def test_bad_scenario_exits_2_naming_the_key():
+    proc = _cli('actuator_fault', '-p', 'observer.etaa=0.1')
+    assert proc.returncode == 2
+    assert 'observer.etaa' in proc.stderr and proc.stdout == ''
+    proc = _cli('no_such_scenario_file.yaml')
+    assert proc.returncode == 2 and 'no_such_scenario' in proc.stderr
+    proc = _cli('actuator_fault', '--namespace', '1bad')
+    assert proc.returncode == 2 and 'namespace' in proc.stderr
+
+
+class _Cli:
+    """``flexarm-run`` in the background, its stderr read line by line."""
+
+    def __init__(self, *args):
+        self.proc = subprocess.Popen(
+            [sys.executable, '-m', 'flexarm_ros.cli.run', *args], stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True)
+        self.lines = []
+        self._thread = threading.Thread(target=self._read, daemon=True)
+        self._thread.start()
+
+    def _read(self):
+        for line in self.proc.stderr:
+            self.lines.append(line)
+
+    def pids(self):
+        return {m.group(1): int(m.group(2)) for line in list(self.lines)
+                for m in [re.search(r'started (\w+) \(pid (\d+)\)', line)] if m}
+
+    def seen(self, text):
+        return any(text in line for line in list(self.lines))
+
+    def finish(self, timeout=60.0):
+        out = self.proc.stdout.read()
+        self.proc.wait(timeout)
+        self._thread.join(5.0)
+        return self.proc.returncode, out, ''.join(self.lines)
+
+
+def _gone(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    with open(f'/proc/{pid}/stat', encoding='utf-8') as stream:
+        return stream.read().split(')')[1].split()[0] == 'Z'  # a zombie of the reaped CLI
+
+
+@pytest.mark.slow
+def test_cli_dead_node_exits_nonzero_naming_it():
+    cli = _Cli('actuator_fault', '-p', 'duration=30', '--namespace', 'die')
+    try:
+        wait_for(lambda: cli.seen('stepping started'), 90.0, 'the plant to start')
+        pids = cli.pids()
+        os.kill(pids['monitor'], signal.SIGKILL)
+        code, out, err = cli.finish()
+    finally:
+        if cli.proc.poll() is None:
+            cli.proc.kill()
+    assert code == 1
+    assert 'node monitor died (exit code -9 (SIGKILL))' in err
+    assert 'scenario actuator_fault' in out  # the partial summary
+    wait_for(lambda: all(_gone(pid) for pid in pids.values()), 10.0, 'the other nodes to exit')
+
+
+@pytest.mark.slow
+def test_cli_ctrl_c_shuts_the_graph_down():
+    cli = _Cli('actuator_fault', '-p', 'duration=30', '--namespace', 'intr')
+    try:
+        wait_for(lambda: cli.seen('stepping started'), 90.0, 'the plant to start')
+        pids = cli.pids()
+        t0 = time.monotonic()
+        cli.proc.send_signal(signal.SIGINT)
+        code, out, err = cli.finish()
+    finally:
+        if cli.proc.poll() is None:
+            cli.proc.kill()
+    assert code == 130, err[-2000:]
+    assert 'interrupted by SIGINT' in err
+    assert time.monotonic() - t0 < 30.0
+    assert set(pids) >= {'plant', 'observer', 'controller', 'monitor'}
+    wait_for(lambda: all(_gone(pid) for pid in pids.values()), 10.0, 'the nodes to exit')
+
+
+def test_executors_listed():
+    assert {'single', 'multi'} <= set(EXECUTORS)
