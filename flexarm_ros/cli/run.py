@@ -20,15 +20,11 @@ written; 130 (143) after SIGINT (SIGTERM), once the graph is shut down.
 """
 
 import argparse
-import json
 import signal
 import sys
 
-import numpy as np
-
-from flexarm_ros.cli.sim import _check_outputs, run_settings, save_series
+from flexarm_ros.cli.sim import _check_outputs, run_settings, write_outputs
 from flexarm_ros.core.metrics import format_summary, summarize
-from flexarm_ros.core.model import output_matrix
 from flexarm_ros.core.scenario import (
     apply_overrides, load_scenario, ScenarioError, SENSOR_PROFILES)
 from flexarm_ros.core.simulator import Simulation
@@ -125,25 +121,6 @@ def _options(args, orchestrator):
     return opts
 
 
-def _write_outputs(args, summary, series, scenario, events):
-    if args.summary:
-        with open(args.summary, 'w', encoding='utf-8') as stream:
-            json.dump(summary, stream, indent=2, allow_nan=False)
-            stream.write('\n')
-        _note(args, f'wrote {args.summary}')
-    if args.save:
-        save_series(series, args.save)
-        _note(args, f'wrote {args.save}')
-    if args.plot:
-        from flexarm_ros.plotting import plot_run
-        plot_series = dict(series)
-        plot_series['yhat'] = np.asarray(series['xhat'])[:, :4] @ \
-            np.asarray(output_matrix(scenario.model)).T
-        paths = plot_run(plot_series, events, args.plot, scenario.name,
-                         threshold=scenario.monitor.threshold)
-        _note(args, f'wrote {len(paths)} figures to {args.plot}')
-
-
 def main(argv=None):
     """
     Run ``flexarm-run``.
@@ -207,7 +184,8 @@ def main(argv=None):
         sys.stdout.write(format_summary(summary) + '\n' + format_graph(result.graph) + '\n')
         sys.stdout.flush()
         try:
-            _write_outputs(args, summary, series, scenario, sim.events)
+            write_outputs(args, summary, series, scenario, sim.events,
+                          lambda text: _note(args, text))
         except OSError as exc:
             _error(f'cannot write output: {exc}')
             return 1

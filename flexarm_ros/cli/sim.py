@@ -28,7 +28,8 @@ from flexarm_ros.core.scenario import (
     apply_overrides, list_scenarios, load_scenario, SCENARIO_DIR, ScenarioError)
 from flexarm_ros.core.simulator import Simulation, SimulationError
 
-__all__ = ['PROG', 'build_parser', 'main', 'run_settings', 'save_series', 'series_columns']
+__all__ = ['PROG', 'build_parser', 'main', 'run_settings', 'save_series', 'series_columns',
+           'write_outputs']
 
 PROG = 'flexarm-sim'
 #: Suffixes accepted by ``--save``.
@@ -168,6 +169,49 @@ def _check_outputs(args):
     return None
 
 
+def write_outputs(args, summary, series, scenario, events, note):
+    """
+    Write the outputs asked for by ``--summary``, ``--save`` and ``--plot``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        With ``summary``, ``save`` and ``plot`` (each a path or None).
+    summary : dict
+        The run summary (written as JSON).
+    series : dict
+        The time series (npz or CSV; figures).
+    scenario : Scenario
+        The run's scenario (model for the estimated outputs, threshold, name).
+    events : sequence
+        The injected events (shaded in the figures).
+    note : callable
+        Called with a short text after each file written.
+
+    Raises
+    ------
+    OSError
+        If a file cannot be written.
+
+    """
+    if args.summary:
+        with open(args.summary, 'w', encoding='utf-8') as stream:
+            json.dump(summary, stream, indent=2, allow_nan=False)
+            stream.write('\n')
+        note(f'wrote {args.summary}')
+    if args.save:
+        save_series(series, args.save)
+        note(f'wrote {args.save}')
+    if args.plot:
+        from flexarm_ros.plotting import plot_run
+        plot_series = dict(series)
+        plot_series['yhat'] = np.asarray(series['xhat'])[:, :4] @ \
+            np.asarray(output_matrix(scenario.model)).T
+        paths = plot_run(plot_series, events, args.plot, scenario.name,
+                         threshold=scenario.monitor.threshold)
+        note(f'wrote {len(paths)} figures to {args.plot}')
+
+
 def _note(args, text):
     if not args.quiet:
         sys.stderr.write(text + '\n')
@@ -237,22 +281,8 @@ def main(argv=None):
     sys.stdout.flush()
 
     try:
-        if args.summary:
-            with open(args.summary, 'w', encoding='utf-8') as stream:
-                json.dump(summary, stream, indent=2, allow_nan=False)
-                stream.write('\n')
-            _note(args, f'{PROG}: wrote {args.summary}')
-        if args.save:
-            save_series(series, args.save)
-            _note(args, f'{PROG}: wrote {args.save}')
-        if args.plot:
-            from flexarm_ros.plotting import plot_run
-            plot_series = dict(series)
-            plot_series['yhat'] = np.asarray(series['xhat'])[:, :4] @ \
-                np.asarray(output_matrix(scenario.model)).T
-            paths = plot_run(plot_series, sim.events, args.plot, scenario.name,
-                             threshold=scenario.monitor.threshold)
-            _note(args, f'{PROG}: wrote {len(paths)} figures to {args.plot}')
+        write_outputs(args, summary, series, scenario, sim.events,
+                      lambda text: _note(args, f'{PROG}: {text}'))
     except OSError as exc:
         _error(f'cannot write output: {exc}')
         return 1
