@@ -101,8 +101,17 @@ class RosHarness:
         return self.add(Node(name, context=self.context, **kwargs))
 
     def remove(self, node):
-        """Stop spinning ``node`` and destroy it."""
+        """
+        Stop spinning ``node`` and destroy it once the spin thread waits without it.
+
+        Destroying a node while the executor builds a wait set with it raises
+        ``InvalidHandle`` in the spin thread; two tasks run one after the other
+        show that the executor has started a wait on its new node list.
+        """
         self.executor.remove_node(node)
+        for _ in range(2):
+            task = self.executor.create_task(lambda: None)
+            wait_for(task.done, 5.0, 'the executor to drop the node')
         if node in self.nodes:
             self.nodes.remove(node)
         node.destroy_node()

@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_helpers import Recorder, RosHarness, wait_for
+from ros_helpers import Recorder, wait_for
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 import yaml
@@ -34,22 +34,6 @@ from flexarm_ros.nodes.plant import PlantNode
 OVERRIDES = ['duration=2.0', 'events[0].start=1.0', 'monitor.dwell=0.2']
 SHORT = ['duration=1.0', 'events[0].start=0.5', 'monitor.dwell=0.1']
 ARM2 = ['initial_state=[0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]', 'monitor.threshold=0.02']
-
-
-@pytest.fixture(scope='module')
-def ros():
-    harness = RosHarness()
-    yield harness
-    harness.shutdown()
-
-
-@pytest.fixture
-def cleanup(ros):
-    before = list(ros.nodes)
-    yield
-    for node in [n for n in ros.nodes if n not in before]:
-        ros.remove(node)
-    ros.check()
 
 
 def offline(scenario):

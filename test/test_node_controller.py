@@ -9,7 +9,7 @@ import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
-from ros_helpers import Recorder, RosHarness, wait_for
+from ros_helpers import Recorder, wait_for
 from sensor_msgs.msg import JointState
 
 from flexarm_ros.core.controller import pd_law, Reference
@@ -23,25 +23,9 @@ CFG = load_config()['controller']
 KP, KD = np.array(CFG['kp']), np.array(CFG['kd'])
 
 
-@pytest.fixture(scope='module')
-def ros():
-    harness = RosHarness()
-    yield harness
-    harness.shutdown()
-
-
 @pytest.fixture
 def ns():
     return f'/controller_test_{next(_names)}'
-
-
-@pytest.fixture
-def cleanup(ros):
-    before = list(ros.nodes)
-    yield
-    for node in [n for n in ros.nodes if n not in before]:
-        ros.remove(node)
-    ros.check()
 
 
 def _setup(ros, ns, **params):

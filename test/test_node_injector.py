@@ -19,7 +19,7 @@ import pytest
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
-from ros_helpers import Recorder, RosHarness, wait_for
+from ros_helpers import Recorder, wait_for
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -38,42 +38,9 @@ DT = 1e-3
 _names = itertools.count()
 
 
-@pytest.fixture(scope='module')
-def ros():
-    harness = RosHarness()
-    yield harness
-    harness.shutdown()
-
-
 @pytest.fixture
 def ns():
     return f'/injector_test_{next(_names)}'
-
-
-def _remove(ros, node):
-    """
-    Destroy ``node`` once the spin thread waits without it.
-
-    Destroying a node while the executor builds a wait set with it raises
-    ``InvalidHandle`` in the spin thread; two tasks run one after the other
-    show that the executor has started a wait on its new node list.
-    """
-    ros.executor.remove_node(node)
-    for _ in range(2):
-        task = ros.executor.create_task(lambda: None)
-        wait_for(task.done, 5.0, 'the executor to drop the node')
-    if node in ros.nodes:
-        ros.nodes.remove(node)
-    node.destroy_node()
-
-
-@pytest.fixture
-def cleanup(ros):
-    before = list(ros.nodes)
-    yield
-    for node in [n for n in ros.nodes if n not in before]:
-        _remove(ros, node)
-    ros.check()
 
 
 class Stepper:

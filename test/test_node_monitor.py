@@ -13,7 +13,7 @@ import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
-from ros_helpers import Recorder, RosHarness, wait_for
+from ros_helpers import Recorder, wait_for
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 
@@ -27,25 +27,9 @@ DT = 1e-3
 _names = itertools.count()
 
 
-@pytest.fixture(scope='module')
-def ros():
-    harness = RosHarness()
-    yield harness
-    harness.shutdown()
-
-
 @pytest.fixture
 def ns():
     return f'/monitor_test_{next(_names)}'
-
-
-@pytest.fixture
-def cleanup(ros):
-    before = list(ros.nodes)
-    yield
-    for node in [n for n in ros.nodes if n not in before]:
-        ros.remove(node)
-    ros.check()
 
 
 def _setup(ros, ns, **params):

@@ -9,7 +9,7 @@ import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
-from ros_helpers import Recorder, RosHarness, wait_for
+from ros_helpers import Recorder, wait_for
 from sensor_msgs.msg import JointState
 
 from flexarm_ros.core.observer import DriftObserver
@@ -24,25 +24,9 @@ XHAT0 = [0.1, -0.1, 0.005, 0.0, 0.0, 0.05, 0.0, 0.0]
 _names = itertools.count()
 
 
-@pytest.fixture(scope='module')
-def ros():
-    harness = RosHarness()
-    yield harness
-    harness.shutdown()
-
-
 @pytest.fixture
 def ns():
     return f'/observer_test_{next(_names)}'
-
-
-@pytest.fixture
-def cleanup(ros):
-    before = list(ros.nodes)
-    yield
-    for node in [n for n in ros.nodes if n not in before]:
-        ros.remove(node)
-    ros.check()
 
 
 class Feeder:

@@ -9,7 +9,7 @@ import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
-from ros_helpers import Recorder, RosHarness, wait_for
+from ros_helpers import Recorder, wait_for
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
@@ -26,13 +26,6 @@ from flexarm_ros.nodes.plant import PlantNode
 X0 = [0.3, -0.2, 0.01, -0.005, 0.1, 0.0, 0.0, 0.0]
 EVENTS = '[{type: actuator_fault, start: 0.002, motor: 1, mode: efficiency, efficiency: 0.5}]'
 _names = itertools.count()
-
-
-@pytest.fixture(scope='module')
-def ros():
-    harness = RosHarness()
-    yield harness
-    harness.shutdown()
 
 
 @pytest.fixture
@@ -62,15 +55,6 @@ def _plant(ros, ns, **params):
 def _statuses(rec, plant):
     return [s for msg in rec.get('diag') for s in msg.status
             if s.name == plant.status_name]
-
-
-@pytest.fixture
-def cleanup(ros):
-    before = list(ros.nodes)
-    yield
-    for node in [n for n in ros.nodes if n not in before]:
-        ros.remove(node)
-    ros.check()
 
 
 def test_parameters_have_descriptors(ros, ns, cleanup):
