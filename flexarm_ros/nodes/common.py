@@ -44,6 +44,7 @@ __all__ = [
     'CLOCK_QOS',
     'COMMAND_QOS',
     'DIAGNOSTICS_QOS',
+    'EVENTS_QOS',
     'FlexarmNode',
     'JOINTS',
     'NAMESPACE',
@@ -105,6 +106,10 @@ class Topics:
     FLAG = 'monitor/flag'
     SIM_STATE = 'sim/state'
     APPLIED_TORQUE = 'sim/applied_torque'
+    EVENTS = 'sim/events'
+    #: epsilon and flag with the stamp of the sample they answer (JointState,
+    #: names ``epsilon``, ``flag``; position = [epsilon, flag]).
+    MONITOR_STAMPED = 'monitor/stamped'
     CLOCK = '/clock'
     DIAGNOSTICS = '/diagnostics'
 
@@ -122,6 +127,10 @@ CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        durability=DurabilityPolicy.VOLATILE)
 #: ``/diagnostics``: reliable, keep last 10 (the usual diagnostics profile).
 DIAGNOSTICS_QOS = COMMAND_QOS
+#: ``sim/events``: reliable, transient local (late joiners get the history), keep last 1000.
+EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 # ----------------------------------------------------------------------------

@@ -32,7 +32,6 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import GetParameters, SetParameters
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
@@ -43,8 +42,8 @@ from flexarm_ros.core.scenario import (
     ActuatorFault, COLLISION_PRESETS, load_scenario, MAX_DURATION, scenario_from_dict,
     ScenarioError)
 from flexarm_ros.nodes.common import (
-    CLOCK_QOS, FlexarmNode, ns_from_stamp, ParamSpec, parse_events, run, steady_clock,
-    time_from_ns, Topics)
+    CLOCK_QOS, EVENTS_QOS, FlexarmNode, ns_from_stamp, ParamSpec, parse_events, run,
+    steady_clock, time_from_ns, Topics)
 
 __all__ = [
     'EVENTS_QOS',
@@ -59,11 +58,7 @@ __all__ = [
 ]
 
 #: Topic of the accepted events (relative to the namespace).
-EVENTS_TOPIC = 'sim/events'
-#: ``sim/events``: reliable, transient local (late joiners get the history), keep last 1000.
-EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+EVENTS_TOPIC = Topics.EVENTS
 #: Name of the plant node, relative to the injector's namespace.
 PLANT_NODE = 'plant'
 
