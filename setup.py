@@ -72,11 +72,15 @@ setup(
         'console_scripts': [
             'flexarm-sim = flexarm_ros.cli.sim:main',
             'flexarm-run = flexarm_ros.cli.run:main',
+            'flexarm-replay = flexarm_ros.cli.replay:main',
+            'flexarm-analyze = flexarm_ros.cli.analyze:main',
+            'flexarm-plot = flexarm_ros.cli.plot:main',
             'plant = flexarm_ros.nodes.plant:main',
             'observer = flexarm_ros.nodes.observer:main',
             'controller = flexarm_ros.nodes.controller:main',
             'monitor = flexarm_ros.nodes.monitor:main',
             'injector = flexarm_ros.nodes.injector:main',
+            'recorder = flexarm_ros.nodes.recorder:main',
         ],
     },
 )
