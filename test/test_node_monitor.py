@@ -19,7 +19,8 @@ from std_msgs.msg import Float64, UInt8
 
 from flexarm_ros.core.monitor import Monitor
 from flexarm_ros.nodes.common import (
-    COMMAND_QOS, DIAGNOSTICS_QOS, joint_state, JOINTS, SENSOR_QOS, stamp_from_ns, stamp_ns)
+    COMMAND_QOS, DIAGNOSTICS_QOS, joint_state, JOINTS, ns_from_stamp, SENSOR_QOS, stamp_from_ns,
+    stamp_ns)
 from flexarm_ros.nodes.monitor import MonitorNode
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -36,6 +37,7 @@ def _setup(ros, ns, **params):
     rec = ros.add(Recorder(ros.context, {
         'eps': (Float64, 'monitor/epsilon', COMMAND_QOS),
         'flag': (UInt8, 'monitor/flag', COMMAND_QOS),
+        'stamped': (JointState, 'monitor/stamped', COMMAND_QOS),
         'diag': (DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS),
     }, name='feeder', namespace=ns))
     rec.measured = rec.create_publisher(JointState, 'encoders', SENSOR_QOS)
@@ -44,7 +46,7 @@ def _setup(ros, ns, **params):
     mon = ros.add(MonitorNode(context=ros.context, namespace=ns, parameter_overrides=overrides))
     for pub in (rec.measured, rec.estimated):
         wait_for(lambda: pub.get_subscription_count() > 0, 5.0, pub.topic_name)
-    for key in ('eps', 'flag'):
+    for key in ('eps', 'flag', 'stamped'):
         wait_for(lambda: rec.subscriptions_by_key[key].get_publisher_count() > 0, 5.0, key)
     return rec, mon
 
@@ -64,7 +66,7 @@ def test_descriptors_and_qos(ros, ns, cleanup):
     assert desc['monitor.dwell'].floating_point_range[0].from_value == 0.0
     assert not desc['monitor.dwell'].read_only
     assert mon.get_parameter('monitor.dwell').value == 1.5
-    for topic in ('monitor/epsilon', 'monitor/flag'):
+    for topic in ('monitor/epsilon', 'monitor/flag', 'monitor/stamped'):
         found = wait_for(lambda: [i for i in rec.get_publishers_info_by_topic(f'{ns}/{topic}')
                                   if i.node_name == 'monitor'], 5.0, topic)
         assert found[0].qos_profile.reliability == ReliabilityPolicy.RELIABLE
@@ -72,6 +74,10 @@ def test_descriptors_and_qos(ros, ns, cleanup):
         found = wait_for(lambda: [i for i in rec.get_subscriptions_info_by_topic(
             f'{ns}/{topic}') if i.node_name == 'monitor'], 5.0, topic)
         assert found[0].qos_profile.reliability == ReliabilityPolicy.BEST_EFFORT
+    # the depth is not part of the discovery data: read it on the node (a monitor in its
+    # own process falls behind in bursts; keep last 5 lost 5-10 % of the samples)
+    for sub in (mon.encoders_subscription, mon.estimated_subscription):
+        assert sub.qos_profile.depth >= 100
 
 
 def test_pairs_by_stamp_and_diagnostic_levels(ros, ns, cleanup):
@@ -106,6 +112,13 @@ def test_pairs_by_stamp_and_diagnostic_levels(ros, ns, cleanup):
     assert [m.data for m in rec.get('eps')] == [e for e, _ in expected]
     assert [m.data for m in rec.get('flag')] == [f for _, f in expected]
     assert [f for _, f in expected] == [1, 1, 1, 1, 2, 2, 2, 2, 2, 3, 3, 3]
+    # the same answers, stamped with the sample they answer
+    wait_for(lambda: rec.count('stamped') == 12, 5.0, '12 stamped answers')
+    stamped = rec.get('stamped')
+    assert [ns_from_stamp(m.header.stamp) for m in stamped] == [
+        stamp_ns(k, DT) for k in range(12)]
+    assert all(list(m.name) == ['epsilon', 'flag'] and not m.velocity for m in stamped)
+    assert [tuple(m.position) for m in stamped] == [(e, float(f)) for e, f in expected]
     # a repeated old pair is stale, not a new sample
     rec.measured.publish(joint_state(stamp(3), JOINTS, measured[3]))
     rec.estimated.publish(joint_state(stamp(3), JOINTS, estimated[3]))
@@ -123,6 +136,71 @@ def test_pairs_by_stamp_and_diagnostic_levels(ros, ns, cleanup):
     assert float(values['threshold']) == 0.01 and float(values['dwell']) == 0.003
     assert float(values['epsilon']) == pytest.approx(expected[9][0], rel=1e-5)
     assert values['flag'] == '3'
+
+
+def _feed(rec, publisher, ks, measured, estimated, first_ns=0):
+    """Publish the pairs of samples ``ks`` (estimates through ``publisher``); wait for them."""
+    start = rec.count('flag')
+    for i, k in enumerate(ks):
+        stamp = stamp_from_ns(first_ns + stamp_ns(k, DT))
+        rec.measured.publish(joint_state(stamp, JOINTS, measured[k]))
+        publisher.publish(joint_state(stamp, JOINTS, estimated[k]))
+        wait_for(lambda: rec.count('flag') == start + i + 1, 5.0, f'the answer to sample {k}')
+    return [m.data for m in rec.get('flag')[start:]]
+
+
+def _expected_flags(core, ks, measured, estimated, first_ns=0):
+    return [core.update(measured[k], estimated[k], (first_ns + stamp_ns(k, DT)) * 1e-9)[1]
+            for k in ks]
+
+
+def test_new_estimate_publisher_resets_to_flag_1(ros, ns, cleanup):
+    """An observer restarts: its publisher stops, a new one starts; the flag goes back to 1."""
+    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003})
+    rng = np.random.default_rng(2)
+    measured = rng.normal(0.0, 0.5, size=(16, 2))
+    estimated = measured + 0.01  # eps = 2e-4 < threshold: 1 -> 2 after the dwell
+    estimated[8:10] += 0.5  # the restarted observer's first estimates are off
+    first = ros.node('observer_a', namespace=ns)
+    pub_a = first.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
+    wait_for(lambda: mon.estimate_publishers == 2, 5.0, 'the second publisher to match')
+    assert mon.resets == 0  # no estimates yet: nothing to reset
+    core = Monitor(0.01, 0.003)
+    flags = _feed(rec, pub_a, range(8), measured, estimated)
+    assert flags == _expected_flags(core, range(8), measured, estimated)
+    assert flags[-1] == 2 and mon.resets == 0
+    ros.remove(first)  # the observer dies
+    second = ros.node('observer_b', namespace=ns)
+    pub_b = second.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
+    wait_for(lambda: mon.resets == 1, 5.0, 'the reset on the new publisher')
+    core.reset()
+    flags = _feed(rec, pub_b, range(8, 16), measured, estimated)
+    assert flags == _expected_flags(core, range(8, 16), measured, estimated)
+    assert flags[0] == 1 and flags[-1] == 2, flags
+    statuses = wait_for(lambda: _statuses(rec, mon) if len(_statuses(rec, mon)) == 4 else None,
+                        5.0, 'four monitor statuses')
+    assert [s.message for s in statuses] == ['monitor not active', 'normal operation',
+                                             'monitor not active', 'normal operation']
+    values = {kv.key: kv.value for kv in statuses[2].values}
+    assert values['flag'] == '1' and values['resets'] == '1'
+
+
+def test_time_jump_back_resets_to_flag_1(ros, ns, cleanup):
+    """A looping replay: the stamps go back in time; the monitor starts over from flag 1."""
+    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003})
+    measured = np.tile([0.3, -0.2], (8, 1))
+    estimated = measured + 0.01
+    later = 5_000_000_000  # the first pass at t = 5 s
+    core = Monitor(0.01, 0.003)
+    flags = _feed(rec, rec.estimated, range(8), measured, estimated, later)
+    assert flags == _expected_flags(core, range(8), measured, estimated, later)
+    assert flags[-1] == 2 and mon.resets == 0
+    # the replay starts over at t = 0: more than 1 s back
+    core.reset()
+    flags = _feed(rec, rec.estimated, range(8), measured, estimated)
+    assert flags == _expected_flags(core, range(8), measured, estimated)
+    assert flags[0] == 1 and flags[-1] == 2 and mon.resets == 1
+    assert mon.samples == 16 and mon.stale == 0
 
 
 @pytest.mark.parametrize('name, value, reason', [
