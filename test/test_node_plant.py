@@ -1,7 +1,9 @@
 """Tests of the plant node alone, driven by a test-side node."""
 
 import itertools
+import json
 import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
@@ -12,19 +14,22 @@ from rclpy.qos import ReliabilityPolicy
 from ros_helpers import Recorder, wait_for
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
 
 from flexarm_ros.core.params import model_params
 from flexarm_ros.core.perturbations import Fault, PerturbationSet
 from flexarm_ros.core.plant import Plant
 from flexarm_ros.core.sensors import SensorModel
 from flexarm_ros.nodes.common import (
-    CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, index_from_ns, joint_state, JOINTS, ns_from_stamp,
-    SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, time_from_stamp)
+    CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENTS_QOS, index_from_ns, joint_state, JOINTS,
+    ns_from_stamp, SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, time_from_stamp)
 from flexarm_ros.nodes.plant import PlantNode
 
 X0 = [0.3, -0.2, 0.01, -0.005, 0.1, 0.0, 0.0, 0.0]
 EVENTS = '[{type: actuator_fault, start: 0.002, motor: 1, mode: efficiency, efficiency: 0.5}]'
+#: Start polls of an autostarting plant (every 20 ms) that a waiting plant must sit out.
+START_POLLS_WAIT = 0.3
 _names = itertools.count()
 
 
@@ -33,7 +38,7 @@ def ns():
     return f'/plant_test_{next(_names)}'
 
 
-def _recorder(ros, ns):
+def _recorder(ros, ns, command=True):
     rec = ros.add(Recorder(ros.context, {
         'enc': (JointState, 'encoders', SENSOR_QOS),
         'tip': (Float64, 'tip_deflection', SENSOR_QOS),
@@ -43,7 +48,8 @@ def _recorder(ros, ns):
         'clock': (Clock, '/clock', CLOCK_QOS),
         'diag': (DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS),
     }, name='driver', namespace=ns))
-    rec.command_publisher = rec.create_publisher(JointState, 'torque_command', COMMAND_QOS)
+    if command:
+        rec.command_publisher = rec.create_publisher(JointState, 'torque_command', COMMAND_QOS)
     return rec
 
 
@@ -63,7 +69,7 @@ def test_parameters_have_descriptors(ros, ns, cleanup):
     names = ['model.l1', 'model.phi1e', 'dt', 'duration', 'initial_state', 'clock_mode',
              'step_timeout', 'start_delay', 'integrator', 'events', 'sensors.profile',
              'sensors.encoder_cpr', 'sensors.tip_noise_std', 'sensors.torque_limit',
-             'sensors.command_timeout', 'sensors.seed', 'publish_clock']
+             'sensors.command_timeout', 'sensors.seed', 'publish_clock', 'autostart']
     desc = {d.name: d for d in ros.result(client.describe_parameters(names)).descriptors}
     assert set(desc) == set(names)
     assert desc['model.l1'].type == ParameterType.PARAMETER_DOUBLE
@@ -82,6 +88,9 @@ def test_parameters_have_descriptors(ros, ns, cleanup):
     assert desc['sensors.encoder_cpr'].integer_range[0].from_value == 0
     assert desc['sensors.torque_limit'].type == ParameterType.PARAMETER_DOUBLE_ARRAY
     assert desc['publish_clock'].type == ParameterType.PARAMETER_BOOL
+    assert desc['autostart'].type == ParameterType.PARAMETER_BOOL
+    assert '~/start' in desc['autostart'].description
+    assert plant.get_parameter('autostart').value is True
     assert all(d.description for d in desc.values())
     values = ros.result(client.get_parameters(['use_sim_time', 'dt', 'model.l1'])).values
     assert values[0].bool_value is True
@@ -255,6 +264,101 @@ def test_run_completes_and_resumes_when_extended(ros, ns, cleanup):
     wait_for(lambda: len([s for s in _statuses(rec, plant) if s.message == 'run complete'])
              == 2, 10.0, 'the second run complete')
     assert plant.complete and plant.plant.k == 8 and rec.count('enc') == 8
+
+
+def _start_client(ros, ns):
+    client = ros.node('starter', namespace=ns).create_client(Trigger, 'plant/start')
+    wait_for(client.service_is_ready, 10.0, 'the plant/start service')
+    return client
+
+
+def _start(ros, client):
+    return ros.result(client.call_async(Trigger.Request()))
+
+
+def test_autostart_false_waits_for_start(ros, ns, cleanup):
+    rec = _recorder(ros, ns)
+    Responder(ros, ns)
+    plant = _plant(ros, ns, initial_state=X0, autostart=False, duration=0.005)
+    client = _start_client(ros, ns)
+    wait_for(plant.connected, 10.0, 'the loop to connect')
+    clock = wait_for(lambda: rec.get('clock'), 5.0, '/clock 0')
+    assert [c.clock for c in clock] == [stamp_from_ns(0)]
+    time.sleep(START_POLLS_WAIT)  # an autostarting plant would have stepped by now
+    assert not plant.started and plant.plant.k == 0
+    assert rec.count('enc') == 0 and rec.count('state') == 0 and rec.count('applied') == 0
+    response = _start(ros, client)
+    assert response.success, response.message
+    assert response.message == 'started (lockstep, k = 0)'
+    done = wait_for(lambda: [s for s in _statuses(rec, plant) if s.message == 'run complete'],
+                    10.0, 'run complete')
+    assert done[0].level == DiagnosticStatus.OK
+    assert plant.plant.k == 5 and rec.count('applied') == 5
+    wait_for(lambda: rec.count('enc') == 5, 5.0, 'the five samples')
+    assert [index_from_ns(ns_from_stamp(m.header.stamp), 1e-3) for m in rec.get('enc')] == \
+        list(range(5))
+    response = _start(ros, client)
+    assert not response.success and response.message.startswith('refused: the run is complete')
+    assert plant.plant.k == 5
+
+
+def test_start_refused_until_connected_then_already_running(ros, ns, cleanup):
+    plant = _plant(ros, ns, initial_state=X0, autostart=False, step_timeout=30.0)
+    client = _start_client(ros, ns)
+    response = _start(ros, client)
+    assert not response.success
+    assert response.message.startswith('refused: the loop is not connected yet')
+    assert f'{ns}/torque_command has no publisher' in response.message
+    assert not plant.started and plant.plant.k == 0
+    rec = _recorder(ros, ns)  # a torque_command publisher and an encoders subscriber
+    wait_for(plant.connected, 10.0, 'the loop to connect')
+    response = _start(ros, client)
+    assert response.success and response.message == 'started (lockstep, k = 0)'
+    wait_for(lambda: rec.count('enc') == 1, 5.0, 'sample 0')
+    response = _start(ros, client)
+    assert response.success and response.message == 'already running (lockstep, k = 0)'
+    rec.command_publisher.publish(
+        joint_state(rec.get('enc')[0].header.stamp, JOINTS, effort=[0.1, 0.2]))
+    wait_for(lambda: plant.plant.k == 1, 5.0, 'step 0')
+    assert plant.param_values['autostart'] is False
+
+
+def test_realtime_waits_for_start_then_start_delay_forces_it(ros, ns, cleanup):
+    rec = _recorder(ros, ns, command=False)  # no controller: the loop is not connected
+    plant = _plant(ros, ns, initial_state=X0, clock_mode='realtime', dt=0.01, autostart=False,
+                   start_delay=0.0)
+    client = _start_client(ros, ns)
+    wait_for(lambda: rec.get('clock'), 5.0, '/clock 0')
+    time.sleep(START_POLLS_WAIT)  # realtime does not step on its timer either
+    assert not plant.started and plant.plant.k == 0 and plant.missed == 0
+    response = _start(ros, client)
+    assert response.success
+    assert response.message.startswith('started (realtime, k = 0); the loop is not connected: '
+                                       f'{ns}/torque_command has no publisher')
+    wait_for(lambda: plant.plant.k >= 3, 5.0, 'realtime steps')
+    assert plant.missed >= 3
+
+
+def test_initial_events_published_once(ros, ns, cleanup):
+    plant = _plant(ros, ns, initial_state=X0, events=EVENTS, autostart=False)
+    # a subscriber that comes later gets them (transient local)
+    rec = ros.add(Recorder(ros.context, {
+        'events': (String, 'sim/events', EVENTS_QOS),
+        'diag': (DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS),
+    }, name='events_recorder', namespace=ns))
+    wait_for(lambda: rec.count('events') == 1, 5.0, 'the initial event')
+    assert json.loads(rec.get('events')[0].data) == {
+        'type': 'actuator_fault', 'start': 0.002, 'end': None, 'motor': 1, 'mode': 'efficiency',
+        'efficiency': 0.5, 'source': 'scenario', 'action': 'schedule', 'time': 0.0}
+    # a change through set_parameters is the injector's to publish, not the plant's
+    client = ros.parameter_client(rec, plant)
+    events = '[{type: collision, start: 1.0, end: 2.0, preset: O1, force: [-1.0, -1.0]}]'
+    assert _set(ros, client, 'events', events).successful
+    wait_for(lambda: [s for s in _statuses(rec, plant) if s.message == 'perturbations changed'],
+             5.0, 'the perturbations changed status')
+    time.sleep(START_POLLS_WAIT)
+    assert rec.count('events') == 1
+    assert len(plant.plant.perturbations.collisions) == 1
 
 
 def _set(ros, client, name, value):

@@ -9,7 +9,8 @@ injector fired at the current sim time. The plant's state is its validated
 sets the full new list (``plant/set_parameters``), so that the plant checks
 the list and refuses it with a reason; a rejected request leaves the plant
 unchanged. With ``scenario`` set the injector sends that scenario's events
-once the plant's parameter services are up.
+once the plant's parameter services are up, and publishes those it added
+(the plant publishes the events it started with itself).
 
 Times are sim times: "now" is the plant's latest ``/clock``, a negative or
 past ``event.start`` means now, ``event.duration`` 0 means until cleared.
@@ -432,7 +433,7 @@ class InjectorNode(FlexarmNode):
             return
         self.schedule_sent = True
         self._cancel_schedule()
-        for event in self.schedule:
+        for event in missing:  # the plant published those it started with
             self._publish_event(event, 'scenario', 'schedule', now)
         self.get_logger().info(f'scenario {name!r}: {len(self.schedule)} events in the plant '
                                f'({len(missing)} added)')

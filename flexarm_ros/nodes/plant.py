@@ -14,36 +14,52 @@ timeout is counted and reported. ``clock_mode: realtime`` steps on a wall-clock
 timer at ``1 / dt`` with the latest command (zero-order hold), counting missed
 commands and zeroing the torques after ``sensors.command_timeout``.
 
-Stepping starts when the loop is connected (:meth:`PlantNode.connected`: a
-``torque_command`` publisher, an ``encoders`` subscriber and every subscriber
-the graph knows on the plant's topics matched), or after ``start_delay`` wall
-seconds. With ``duration > 0`` the run stops after ``duration / dt`` steps
-with a ``run complete`` diagnostic; the node stays up, and a larger
-``duration`` set live resumes the same run.
+With ``autostart: true`` (default) stepping starts when the loop is connected
+(:meth:`PlantNode.connection_problem`: a ``torque_command`` publisher, an
+``encoders`` subscriber and every endpoint the graph knows on the plant's
+topics matched, so that no subscriber misses sample 0), or after
+``start_delay`` wall seconds. With ``autostart: false`` the plant publishes
+``/clock`` 0 (again whenever a new ``/clock`` subscriber matches) and takes no
+step, in either clock mode, until its ``~/start`` service
+(``std_srvs/srv/Trigger``) is called; the response says what happened:
+``started``, ``already running``, or ``refused`` with the reason (the loop is
+not connected yet and ``start_delay`` has not elapsed since the node came up,
+the run is complete, the plant diverged). ``flexarm-run`` starts its runs
+this way once every node is connected. With ``duration > 0`` the run stops
+after ``duration / dt`` steps with a ``run complete`` diagnostic; the node
+stays up, and a larger ``duration`` set live resumes the same run.
 
 ``events`` (faults and collisions) may be set while running (the injector
 node does): the new list acts from the next step, a still-active ``stuck``
 fault that is in the new list (same motor, mode and start) keeps the torque
 it recorded, and each change is reported on ``/diagnostics`` (``perturbations
-changed``).
+changed``). The initial ``events`` (parameter file, scenario) are published
+once at startup on ``sim/events`` (reliable, transient local) in the
+injector's format (:mod:`flexarm_ros.nodes.injector`: the event in the
+scenario schema, ``source`` ``scenario``, ``action`` ``schedule``, ``time``
+0), the ground truth of a recording; later changes come from the injector,
+which publishes them itself.
 """
 
+import json
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64
+from std_msgs.msg import Float64, String
+from std_srvs.srv import Trigger
 
 from flexarm_ros.core.integrators import INTEGRATORS
 from flexarm_ros.core.plant import Plant
 from flexarm_ros.core.scenario import MAX_DURATION
 from flexarm_ros.core.sensors import PROFILES, SensorModel
 from flexarm_ros.nodes.common import (
-    check_model, CLOCK_QOS, COMMAND_QOS, dt_spec, FlexarmNode, joint_state, joint_values,
-    JOINTS, model_specs, ns_from_stamp, ParamSpec, parse_events, run, SENSOR_QOS,
+    check_model, CLOCK_QOS, COMMAND_QOS, dt_spec, EVENTS_QOS, FlexarmNode, joint_state,
+    joint_values, JOINTS, model_specs, ns_from_stamp, ParamSpec, parse_events, run, SENSOR_QOS,
     stamp_from_ns, stamp_ns, STATE_NAMES, steady_clock, time_from_stamp, TIP_NAME, Topics)
+from flexarm_ros.nodes.injector import normalize_events
 
 __all__ = ['CLOCK_MODES', 'PlantNode', 'STRUCTURAL', 'main']
 
@@ -72,8 +88,14 @@ def plant_specs(profile='ideal'):
                   'Lockstep: wall time to wait for the command of a sample before stepping '
                   'with the held command [s]', lo=0.0, hi=MAX_DURATION, strict=True),
         ParamSpec('start_delay', 5.0,
-                  'Wall time after which stepping starts even if torque_command has no '
-                  'publisher or encoders no subscriber [s]', lo=0.0, hi=MAX_DURATION),
+                  'Wall time after which stepping starts (autostart), or ~/start is accepted, '
+                  'even if the loop is not connected (torque_command without a publisher, '
+                  'encoders without a subscriber, a known endpoint unmatched) [s]',
+                  lo=0.0, hi=MAX_DURATION),
+        ParamSpec('autostart', True,
+                  'Start stepping by itself once the loop is connected (or after '
+                  'start_delay); false: publish /clock 0 and take no step until the ~/start '
+                  'service (std_srvs/srv/Trigger) is called'),
         ParamSpec('integrator', 'rk4', 'Fixed-step integrator of the plant',
                   choices=sorted(INTEGRATORS)),
         ParamSpec('publish_clock', True, 'Publish the simulated time on /clock'),
@@ -151,14 +173,23 @@ class PlantNode(FlexarmNode):
         self._start_wall = None
         self._start_k = 0
         self._step_timer = None
+        self._clock_subscribers = -1
+        self.events_publisher = self.create_publisher(String, Topics.EVENTS, EVENTS_QOS)
+        self.start_service = self.create_service(Trigger, '~/start',
+                                                 self.start_service_callback)
         self._start_timer = self.create_timer(_START_POLL, self.start_callback,
                                               clock=steady_clock())
         self.enable_parameter_validation()
+        self._publish_initial_events()
+        if self.param_values['autostart']:
+            waiting = (f'waiting for a torque_command publisher and an encoders subscriber '
+                       f"(at most start_delay={self.param_values['start_delay']} s)")
+        else:
+            waiting = f'autostart false: waiting for {self.start_service.service_name}'
+            self._announce_clock()
         self.get_logger().info(
             f"{self.param_values['clock_mode']} plant ready: dt={self.plant.dt} s, "
-            f"duration={self.param_values['duration']} s; waiting for a torque_command "
-            f'publisher and an encoders subscriber (at most start_delay='
-            f"{self.param_values['start_delay']} s)")
+            f"duration={self.param_values['duration']} s; {waiting}")
 
     # ------------------------------------------------------------------ parameters
 
@@ -256,43 +287,128 @@ class PlantNode(FlexarmNode):
 
     # ------------------------------------------------------------------ stepping
 
-    def connected(self):
+    def connection_problem(self):
         """
-        Whether the loop is closed: stepping may start.
+        Why the loop is not connected yet, or None when stepping may start.
 
-        ``torque_command`` has a publisher, ``encoders`` a subscriber, and every
-        endpoint the graph knows on the plant's topics is matched, so that no
-        subscriber misses sample 0.
+        Connected: ``torque_command`` has a publisher, ``encoders`` a subscriber,
+        and every endpoint the graph knows on the plant's topics is matched, so
+        that no subscriber misses sample 0.
+
+        Returns
+        -------
+        str or None
+            What is missing, e.g. ``'/flexarm/torque_command has no publisher'``.
+
         """
         command = self.command_subscription
-        if command.get_publisher_count() < 1 \
-                or self.encoders_publisher.get_subscription_count() < 1:
-            return False
-        if command.get_publisher_count() < self.count_publishers(command.topic_name):
-            return False
+        publishers = command.get_publisher_count()
+        if publishers < 1:
+            return f'{command.topic_name} has no publisher'
+        if self.encoders_publisher.get_subscription_count() < 1:
+            return f'{self.encoders_publisher.topic_name} has no subscriber'
+        known = self.count_publishers(command.topic_name)
+        if publishers < known:
+            return f'{command.topic_name}: {publishers} of {known} known publishers matched'
         for pub in (self.encoders_publisher, self.tip_publisher, self.tip_stamped_publisher,
                     self.state_publisher, self.applied_publisher):
-            if pub.get_subscription_count() < self.count_subscribers(pub.topic_name):
-                return False
-        return True
+            matched = pub.get_subscription_count()
+            known = self.count_subscribers(pub.topic_name)
+            if matched < known:
+                return f'{pub.topic_name}: {matched} of {known} known subscribers matched'
+        return None
+
+    def connected(self):
+        """Whether the loop is closed (:meth:`connection_problem` is None): stepping may start."""
+        return self.connection_problem() is None
 
     def start_callback(self):
-        """Start stepping once the loop is connected, or after ``start_delay``."""
-        connected = self.connected()
-        waited = time.monotonic() - self._created_wall
-        if not connected and waited < self.param_values['start_delay']:
+        """
+        Before the start: with ``autostart``, start once the loop is connected.
+
+        Or once ``start_delay`` has elapsed. With ``autostart`` false, announce
+        ``/clock`` 0 to new subscribers instead, and wait for ``~/start``.
+        """
+        if not self.param_values['autostart']:
+            self._announce_clock()
             return
-        self._start_timer.cancel()
-        self.destroy_timer(self._start_timer)
-        self._start_timer = None
-        if not connected:
+        problem = self.connection_problem()
+        waited = time.monotonic() - self._created_wall
+        if problem is not None and waited < self.param_values['start_delay']:
+            return
+        if problem is not None:
             self.get_logger().warning(
-                f'start_delay elapsed ({waited:.1f} s) before the loop was connected (a '
-                f'torque_command publisher, an encoders subscriber, every known subscriber '
-                f'matched): starting anyway')
+                f'start_delay elapsed ({waited:.1f} s) before the loop was connected '
+                f'({problem}): starting anyway')
+        self._start()
+
+    def start_service_callback(self, request, response):
+        """
+        ``~/start`` (``std_srvs/srv/Trigger``): start stepping now, and say what happened.
+
+        ``success`` is True when the plant is stepping after the call (``started``
+        or ``already running``); False, with the reason, when it refuses: the
+        loop is not connected and ``start_delay`` has not elapsed since the
+        node came up, the run is complete, or the plant diverged.
+        """
+        k = self.plant.k
+        mode = self.param_values['clock_mode']
+        response.success = False
+        if self.halted:
+            response.message = f'refused: the plant diverged at step {k}; restart the node'
+        elif self.complete:
+            response.message = (f'refused: the run is complete (k = {k}, duration = '
+                                f"{self.param_values['duration']} s); set a larger duration "
+                                f'to resume it')
+        elif self.started:
+            response.success = True
+            response.message = f'already running ({mode}, k = {k})'
+        else:
+            problem = self.connection_problem()
+            waited = time.monotonic() - self._created_wall
+            delay = self.param_values['start_delay']
+            if problem is not None and waited < delay:
+                response.message = (f'refused: the loop is not connected yet ({problem}); '
+                                    f'call again once it is (or after start_delay = {delay} s)')
+            else:
+                self._start()
+                response.success = True
+                response.message = f'started ({mode}, k = {k})' + (
+                    f'; the loop is not connected: {problem}' if problem is not None else '')
+        if response.success:
+            self.get_logger().info(f'~/start: {response.message}')
+        else:
+            self.get_logger().warning(f'~/start: {response.message}')
+        return response
+
+    def _start(self):
+        """Stop waiting and begin stepping (sample 0 is published now)."""
+        if self._start_timer is not None:
+            self._start_timer.cancel()
+            self.destroy_timer(self._start_timer)
+            self._start_timer = None
         self.started = True
         self.get_logger().info(f"stepping started ({self.param_values['clock_mode']})")
         self._begin_stepping()
+
+    def _announce_clock(self):
+        """Publish ``/clock`` 0 (waiting for ``~/start``) when new subscribers have matched."""
+        count = self.clock_publisher.get_subscription_count()
+        if count > self._clock_subscribers and self.param_values['publish_clock']:
+            clock = Clock()
+            clock.clock = stamp_from_ns(self._stamp_ns(self.plant.k))
+            self.clock_publisher.publish(clock)
+        self._clock_subscribers = count
+
+    def _publish_initial_events(self):
+        """Publish the initial ``events`` once on ``sim/events``, as the injector's schedule."""
+        events = normalize_events(self.param_values['events'])
+        for event in events:
+            message = dict(event, source='scenario', action='schedule', time=0.0)
+            self.events_publisher.publish(String(data=json.dumps(message)))
+        if events:
+            self.get_logger().info(f'{len(events)} initial events published on '
+                                   f'{self.events_publisher.topic_name}')
 
     def _begin_stepping(self):
         self._start_wall = time.monotonic()
