@@ -14,28 +14,36 @@ files every sample under the step ``k`` recovered from its stamp;
 :data:`~flexarm_ros.core.simulator.SERIES` the offline simulator returns, so
 that :func:`~flexarm_ros.core.metrics.summarize` reads either.
 
-Start order: the collector, then every node but the controller; once the
-collector sees their publishers (and the graph their subscriptions), the
-controller; once the collector sees the controller too, the plant's start
-gate opens. The gate is an unmatchable (reliable) subscription of the
-collector to the best-effort ``encoders``: the plant takes no step while a
-subscriber it knows of is unmatched, so it cannot start before the collector
-and the nodes are connected (without the gate it may start as soon as it
-knows some of them, and the collector, or a node, misses the first samples).
-The plant's ``start_delay`` is raised to ``start_timeout`` for the same
-reason. The run ends when the plant reports ``run complete`` on
-``/diagnostics`` and the samples are in (or all ``n_steps`` samples are in),
-when a node process dies, or after the wall-clock timeout. Shutdown sends
-SIGINT to the node processes, waits, then SIGTERM and SIGKILL.
+Start: the collector, then the nodes, the plant with ``autostart: false``
+(it publishes ``/clock`` 0 and takes no step); once the collector sees every
+node's publishers (and the graph their subscriptions), the orchestrator calls
+the plant's ``~/start`` (:meth:`GraphRun.start_plant`), again while the plant
+refuses because its own view of the loop is not connected yet, so that no
+subscriber misses sample 0. The plant's ``start_delay`` is raised to
+``start_timeout``: it does not take ``~/start`` with an unconnected loop
+before the orchestrator gives up. The run ends when the plant reports ``run
+complete`` on ``/diagnostics`` and the samples are in (or all ``n_steps``
+samples are in), when a node process dies, or after the wall-clock timeout.
+Shutdown sends SIGINT to the node processes, waits, then SIGTERM and SIGKILL.
 
-What the topics do not carry is derived from what they do, with the core's
-functions: ``epsilon`` and ``flag`` (``monitor/epsilon`` and ``monitor/flag``
-carry no stamp) are filed under the sample whose recomputed
-``|th_c - th_c_hat|^2`` equals the published epsilon; ``u_ext`` is the
-paper-mapped collision torque at ``x_k`` and ``u_motor`` the applied torque
+``epsilon`` and ``flag`` come from ``monitor/stamped``, filed by stamp like
+every other sample (the unstamped ``monitor/epsilon`` and ``monitor/flag``
+are not needed). What the topics do not carry is derived from what they do,
+with the core's functions: ``u_ext`` is the paper-mapped collision torque
+at ``x_k`` and ``u_motor`` the applied torque
 (``sim/applied_torque``, their sum) minus it; ``lambda_min`` and ``dls`` are
 those of the observer step from the collected ``xhat_k`` with ``y_k``, ``u_k``
 and ``ref_k`` (the observer publishes them at 1 Hz on ``/diagnostics`` only).
+
+With :attr:`RunOptions.record` the ``recorder`` node
+(:mod:`flexarm_ros.nodes.recorder`) records every topic of the graph: started
+before the other nodes (a process, or a node of the executor), with
+``use_sim_time`` and the scenario's YAML, the plant starts only once it has a
+subscription to every topic of the graph (:meth:`GraphRun.unrecorded_topics`),
+so that step 0 is in the file; it is stopped with SIGINT after the graph's
+processes, so that it takes what is still in flight, and closes the file with
+its summary. A recorder that dies does not stop the run: ``recording`` in the
+graph facts says what happened.
 """
 
 import collections
@@ -46,6 +54,7 @@ import importlib.util
 import inspect
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -57,24 +66,23 @@ from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Float64, UInt8
+from std_srvs.srv import Trigger
+import yaml
 
-from flexarm_ros.core.model import clamped_angles
-from flexarm_ros.core.monitor import monitor_epsilon
 from flexarm_ros.core.observer import FIELDS, observer_step
 from flexarm_ros.core.perturbations import active_collisions, collision_force
 from flexarm_ros.core.simulator import SERIES, Simulation
 from flexarm_ros.nodes.common import (
-    CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, index_from_ns, NAMESPACE, NODE_NAMES,
-    scenario_parameters, SENSOR_QOS, Topics, write_params_file)
+    CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, index_from_ns, joint_values, NAMESPACE,
+    NODE_NAMES, scenario_parameters, SENSOR_QOS, Topics, write_params_file)
+from flexarm_ros.nodes.monitor import STAMPED_NAMES
 
 __all__ = [
     'CLOCK_MODES',
@@ -85,6 +93,7 @@ __all__ = [
     'GraphRun',
     'Interrupted',
     'LAST_NODE',
+    'RECORDER',
     'MODES',
     'NodeProcess',
     'OrchestratorError',
@@ -92,6 +101,7 @@ __all__ = [
     'RunResult',
     'align_unstamped',
     'available_executors',
+    'check_record_path',
     'default_timeout',
     'graph_node_names',
     'injector_available',
@@ -111,8 +121,16 @@ MODES = ('processes', 'in-process')
 CLOCK_MODES = ('lockstep', 'realtime')
 #: Module of the optional event injector node.
 INJECTOR_MODULE = 'flexarm_ros.nodes.injector'
-#: The node started last, once the others are connected: it closes the loop.
+#: The node started last (it closes the loop; see graph_node_names).
 LAST_NODE = 'controller'
+#: The recording node (:mod:`flexarm_ros.nodes.recorder`), started before the others.
+RECORDER = 'recorder'
+#: Wall time the recorder gets after SIGINT to drain its queue and close the file [s].
+_RECORDER_STOP = 30.0
+#: In process, at the stop: the recorder takes messages until its count rests this long [s],
+_RECORDER_REST = 0.2
+#: ... or at most this long [s].
+_RECORDER_CATCH_UP = 3.0
 
 
 def _events_executor():
@@ -151,27 +169,23 @@ COLLECTED = {
     'u': (JointState, Topics.TORQUE_COMMAND, COMMAND_QOS),
     'ref': (JointState, Topics.REFERENCE, COMMAND_QOS),
     'applied': (JointState, Topics.APPLIED_TORQUE, COMMAND_QOS),
-    'eps': (Float64, Topics.EPSILON, COMMAND_QOS),
-    'flag': (UInt8, Topics.FLAG, COMMAND_QOS),
+    'monitor': (JointState, Topics.MONITOR_STAMPED, COMMAND_QOS),
 }
-#: Keys whose publishers the collector waits for before the last node starts.
-_READY_KEYS = ('x', 'enc', 'tip', 'applied', 'xhat', 'u', 'ref', 'eps', 'flag')
+#: Keys whose publishers the collector waits for before the plant starts.
+_READY_KEYS = ('x', 'enc', 'tip', 'applied', 'xhat', 'u', 'ref', 'monitor')
 #: The node publishing each collected key.
 _PUBLISHER = {'x': 'plant', 'enc': 'plant', 'tip': 'plant', 'applied': 'plant',
-              'xhat': 'observer', 'u': 'controller', 'ref': 'controller', 'eps': 'monitor',
-              'flag': 'monitor'}
+              'xhat': 'observer', 'u': 'controller', 'ref': 'controller', 'monitor': 'monitor'}
 #: Sampled keys whose every step is expected.
-_STAMPED_KEYS = ('x', 'xhat', 'enc', 'tip', 'u', 'ref', 'applied')
+_STAMPED_KEYS = ('x', 'xhat', 'enc', 'tip', 'u', 'ref', 'applied', 'monitor')
 #: Wall time to wait for the last samples once the plant reports completion [s].
 _GRACE = 3.0
 _POLL = 0.01
-#: Wall time between the collector seeing every node and opening the gate [s].
+#: Wall time between the collector seeing every node and the plant's ``~/start`` [s].
 _SETTLE = 0.5
+#: Wall time between two ``~/start`` calls the plant refused [s].
+_START_RETRY = 0.1
 _SPIN_TIMEOUT = 0.05
-
-
-def _ignore(*args):
-    """Event callback that does nothing (the gate's expected incompatible QoS)."""
 
 
 class OrchestratorError(RuntimeError):
@@ -236,10 +250,11 @@ def graph_node_names(per_node=None):
     """
     Names of the nodes to start, in start order (the controller last).
 
-    The controller closes the loop: the plant takes its first step only once
-    a ``torque_command`` publisher is matched, so starting the controller
-    after everything else is connected keeps the other nodes from missing
-    the first samples.
+    The controller closes the loop. :class:`GraphRun` starts them all at once
+    (the plant waits for its ``~/start``, so the order does not decide who
+    sees sample 0); a plant with ``autostart`` would start once a
+    ``torque_command`` publisher is matched, and starting the controller last
+    keeps the other nodes from missing the first samples.
 
     Parameters
     ----------
@@ -295,6 +310,57 @@ def make_executor(name, context):
     return factory(context)
 
 
+def check_record_path(path, overwrite=False, chunk_size=None):
+    """
+    Check that a recording can be written to ``path``; return its absolute path.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``.mcap`` file.
+    overwrite : bool
+        An existing file may be replaced.
+    chunk_size : int, optional
+        The recorder's chunk size (the free space needed is a few chunks);
+        default :data:`flexarm_ros.bag.DEFAULT_CHUNK_SIZE`.
+
+    Returns
+    -------
+    str
+
+    Raises
+    ------
+    ValueError
+        Naming ``--record`` and the reason: not a ``.mcap`` name, a directory,
+        a missing or unwritable directory, an existing file (without
+        ``overwrite``), not enough free space.
+
+    """
+    from flexarm_ros.bag.writer import DEFAULT_CHUNK_SIZE, MIN_FREE_CHUNKS
+    text = os.fspath(path)
+    full = os.path.abspath(os.path.expanduser(text)) if text else ''
+    if os.path.splitext(full)[1].lower() != '.mcap':
+        raise ValueError(f'--record: expected a .mcap file, got {text!r}')
+    if os.path.isdir(full):
+        raise ValueError(f'--record: {text!r} is a directory')
+    parent = os.path.dirname(full)
+    if not os.path.isdir(parent):
+        raise ValueError(f'--record: directory {parent!r} does not exist')
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f'--record: directory {parent!r} is not writable')
+    if os.path.lexists(full):
+        if not overwrite:
+            raise ValueError(f'--record: {text!r} exists')
+        if not os.path.isfile(full) or not os.access(full, os.W_OK):
+            raise ValueError(f'--record: {text!r} exists and cannot be replaced')
+    needed = MIN_FREE_CHUNKS * int(chunk_size or DEFAULT_CHUNK_SIZE)
+    free = shutil.disk_usage(parent).free
+    if free < needed:
+        raise ValueError(f'--record: only {free} bytes free in {parent!r}, need at least '
+                         f'{needed}')
+    return full
+
+
 def default_timeout(scenario, clock_mode='lockstep'):
     """Wall-clock limit of a run [s]: generous for lockstep (the graph may run at 0.1x)."""
     if clock_mode == 'realtime':
@@ -337,6 +403,15 @@ class RunOptions:
         Where node output lines go (prefixed ``[name]``); None drops them.
     python : str, optional
         Interpreter of the node processes; default ``sys.executable``.
+    record : str, optional
+        Record every topic of the graph into this ``.mcap`` file (the
+        ``recorder`` node, started before the plant steps, stopped once the
+        samples are in); None records nothing.
+    record_overwrite : bool
+        The recording may replace an existing file.
+    record_params : dict
+        Recorder parameters merged over the orchestrator's (``compression``,
+        ``chunk_size``, ``queue_size``...).
 
     """
 
@@ -353,6 +428,9 @@ class RunOptions:
     collect: bool = True
     output: object = None
     python: object = None
+    record: object = None
+    record_overwrite: bool = False
+    record_params: dict = dataclasses.field(default_factory=dict)
 
     def check(self):
         """Raise ``ValueError`` on an invalid option."""
@@ -368,6 +446,9 @@ class RunOptions:
             raise ValueError(f'--timeout: expected a finite number > 0 [s], got {self.timeout!r}')
         normalize_namespace(self.namespace)
         ros_environment(self.domain_id, {})
+        if self.record is not None:
+            check_record_path(self.record, self.record_overwrite,
+                              self.record_params.get('chunk_size'))
 
 
 @dataclasses.dataclass
@@ -664,22 +745,24 @@ class Collector(Node):
     collect : bool
         Subscribe to the series' topics; False listens to ``/diagnostics`` and
         ``/clock`` only.
-    integrator : str
-        Recorded for the derived series (not used to recompute states).
     depth : int, optional
         History depth of the collector's subscriptions (reliability and
         durability are the contract's): deep, so that a collector that falls
         behind catches up instead of losing samples. Default ``n_steps + 100``
         within 100..10000 (much deeper histories make the matching slow).
-    gate : bool
-        Hold the plant's start until :meth:`open_gate` (see there).
     name : str
         Node name.
+
+    Notes
+    -----
+    ``eps`` and ``flags`` hold the ``monitor/stamped`` answers in arrival
+    order; the series files them by stamp. :attr:`start_client` calls the
+    plant's ``~/start``.
 
     """
 
     def __init__(self, scenario, namespace=NAMESPACE, context=None, collect=True,
-                 depth=None, gate=True, name='collector'):
+                 depth=None, name='collector'):
         super().__init__(name, namespace=normalize_namespace(namespace), context=context,
                          start_parameter_services=False)
         self.scenario = scenario
@@ -695,10 +778,11 @@ class Collector(Node):
             'x': np.full((n, 8), np.nan), 'xhat': np.full((n, 8), np.nan),
             'enc': np.full((n, 2), np.nan), 'tip': np.full((n, 1), np.nan),
             'u': np.full((n, 2), np.nan), 'ref': np.full((n, 4), np.nan),
-            'applied': np.full((n, 2), np.nan),
+            'applied': np.full((n, 2), np.nan), 'monitor': np.full((n, 2), np.nan),
         }
         self.counts = dict.fromkeys(COLLECTED, 0)
         self.out_of_range = 0
+        self.unfiled = 0
         self.eps = []
         self.flags = []
         self.last_k = {key: -1 for key in _STAMPED_KEYS}
@@ -733,26 +817,13 @@ class Collector(Node):
                        durability=DIAGNOSTICS_QOS.durability))
         self.subs['clock'] = self.create_subscription(Clock, Topics.CLOCK,
                                                       self.clock_callback, CLOCK_QOS)
-        # The start gate: a reliable subscription to the best-effort ``encoders``
-        # never matches, and the plant does not take its first step while a
-        # subscriber it knows of is unmatched. :meth:`open_gate` removes it once
-        # every node is connected (the plant logs the incompatible QoS once).
-        self.gate = None
-        if gate:
-            self.gate = self.create_subscription(
-                JointState, Topics.ENCODERS, self._gate_callback,
-                QoSProfile(history=SENSOR_QOS.history, depth=1,
-                           reliability=ReliabilityPolicy.RELIABLE,
-                           durability=SENSOR_QOS.durability),
-                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=_ignore))
+        self.start_client = self.create_client(Trigger, 'plant/start')
 
     # ------------------------------------------------------------------ callbacks
 
     def _callback(self, key):
-        if key == 'eps':
-            return self.epsilon_callback
-        if key == 'flag':
-            return self.flag_callback
+        if key == 'monitor':
+            return self.monitor_callback
         fields = {'x': ('position', 'velocity'), 'xhat': ('position', 'velocity'),
                   'enc': ('position',), 'tip': ('position',), 'u': ('effort',),
                   'ref': ('position', 'velocity'), 'applied': ('effort',)}[key]
@@ -786,18 +857,25 @@ class Collector(Node):
                 last[key] = k
         return callback
 
-    def _gate_callback(self, msg):
-        pass
-
-    def epsilon_callback(self, msg):
-        """Keep ``monitor/epsilon`` in arrival order."""
-        self.counts['eps'] += 1
-        self.eps.append(float(msg.data))
-
-    def flag_callback(self, msg):
-        """Keep ``monitor/flag`` in arrival order."""
-        self.counts['flag'] += 1
-        self.flags.append(int(msg.data))
+    def monitor_callback(self, msg):
+        """File ``monitor/stamped`` (epsilon, flag) under its step; keep the arrival order."""
+        self.counts['monitor'] += 1
+        try:
+            eps, flag = joint_values(msg, 'position', STAMPED_NAMES)
+        except ValueError:
+            self.unfiled += 1
+            return
+        self.eps.append(float(eps))
+        self.flags.append(int(flag))
+        st = msg.header.stamp
+        k = index_from_ns(st.sec * 1_000_000_000 + st.nanosec, self.dt)
+        if not 0 <= k < self.n:
+            self.out_of_range += 1
+            self.unfiled += 1
+            return
+        self.data['monitor'][k] = (eps, flag)
+        if k > self.last_k['monitor']:
+            self.last_k['monitor'] = k
 
     def clock_callback(self, msg):
         """Count ``/clock`` and keep the latest time."""
@@ -847,17 +925,10 @@ class Collector(Node):
                 return False
         elif not all(self.count_publishers(f'{ns}/{COLLECTED[key][1]}') >= 1 for key in keys):
             return False
-        enc = (int(self.collect) + int(self.gate is not None) + int(last != 'observer')
-               + int(last != 'monitor'))
+        enc = int(self.collect) + int(last != 'observer') + int(last != 'monitor')
         est = int(last != 'controller') + int(last != 'monitor')
         return (self.count_subscribers(f'{ns}/{Topics.ENCODERS}') >= enc
                 and self.count_subscribers(f'{ns}/{Topics.ESTIMATED_ENCODERS}') >= est)
-
-    def open_gate(self):
-        """Destroy the gate subscription: the plant may start stepping."""
-        if self.gate is not None:
-            self.destroy_subscription(self.gate)
-            self.gate = None
 
     @property
     def plant_steps(self):
@@ -876,17 +947,12 @@ class Collector(Node):
             return None
 
     def missing(self):
-        """Missing samples per stamped key, and unfiled epsilon/flag messages."""
-        out = {key: int(np.count_nonzero(np.isnan(arr[:, 0]))) for key, arr in self.data.items()}
-        out['eps'] = max(0, self.n - len(self.eps))
-        out['flag'] = max(0, self.n - len(self.flags))
-        return out
+        """Missing samples per stamped key (``monitor``: the epsilon/flag answers)."""
+        return {key: int(np.count_nonzero(np.isnan(arr[:, 0]))) for key, arr in self.data.items()}
 
     def all_in(self):
         """Whether every step of every collected topic is in."""
         if not self.collect:
-            return False
-        if min(len(self.eps), len(self.flags)) < self.n:
             return False
         return all(self.last_k[key] == self.n - 1
                    and not np.isnan(self.data[key][:, 0]).any() for key in _STAMPED_KEYS)
@@ -933,33 +999,18 @@ class Collector(Node):
                     u_ext[k] = collision_force(d['x'][k], zero, rows, mask, p)[1]
         out['u_motor'] = d['applied'] - u_ext
         out['u_ext'] = u_ext
-        # epsilon and flag: filed under the step whose recomputed epsilon they equal
-        expected = np.full(n, np.nan)
-        for k in range(n):
-            if not (np.isnan(d['enc'][k, 0]) or np.isnan(d['xhat'][k, 0])):
-                expected[k] = monitor_epsilon(d['enc'][k], clamped_angles(d['xhat'][k], p))
-        eps_vals = list(self.eps)
-        flag_vals = list(self.flags)
-        steps = align_unstamped(eps_vals, expected)
-        eps = np.full(n, np.nan)
+        # epsilon and flag: monitor/stamped, filed by stamp
+        eps = d['monitor'][:, 0]
+        known = ~np.isnan(d['monitor'][:, 1])
         flag = np.zeros(n, dtype=np.int8)
-        known = np.zeros(n, dtype=bool)
-        for j, k in enumerate(steps):
-            if k >= 0:
-                eps[k] = eps_vals[j]
-                if j < len(flag_vals):
-                    flag[k] = flag_vals[j]
-                    known[k] = True
         last = 1
-        for k in range(n):  # a step without a flag message keeps the last flag
+        for k in range(n):  # a step without an answer keeps the last flag
             if known[k]:
-                last = int(flag[k])
-            else:
-                flag[k] = last
+                last = int(d['monitor'][k, 1])
+            flag[k] = last
         out['epsilon'] = eps
         out['flag'] = flag
         out['lambda_min'], out['dls'] = self._observer_health(d, n)
-        self.unfiled = int(np.count_nonzero(steps < 0))
         return {key: out[key] for key in SERIES}
 
     def _observer_health(self, d, n):
@@ -1010,8 +1061,10 @@ class GraphRun:
         opts = self.options
         self.namespace = normalize_namespace(opts.namespace)
         self.per_node = scenario_parameters(scenario, opts.clock_mode, opts.integrator)
-        # the plant must wait for the controller, started last, not start on its own
+        # the plant waits for its ~/start (start_plant), called once every node is
+        # connected; within start_timeout, ~/start does not take an unconnected loop
         plant = self.per_node.setdefault('plant', {})
+        plant['autostart'] = False
         plant['start_delay'] = max(float(plant.get('start_delay', 0.0)),
                                    float(opts.start_timeout))
         for node, params in opts.node_params.items():
@@ -1043,6 +1096,178 @@ class GraphRun:
         self._stop_spin = threading.Event()
         self._stopped = False
         self.deadline = None
+        self._init_recording()
+
+    # ------------------------------------------------------------------ recording
+
+    def _init_recording(self):
+        """Write the recorder's parameter file when recording (:attr:`RunOptions.record`)."""
+        opts = self.options
+        self.recorder = None
+        self.recording = None
+        self.record_path = None
+        self._recorder_died = None
+        if opts.record is None:
+            return
+        self.record_path = check_record_path(opts.record, opts.record_overwrite,
+                                             opts.record_params.get('chunk_size'))
+        params = {'path': self.record_path, 'use_sim_time': True,
+                  'overwrite': bool(opts.record_overwrite),
+                  'scenario': yaml.safe_dump(self.scenario.to_dict(), sort_keys=False)}
+        params.update(opts.record_params)
+        self.recorder_params_file = write_params_file(
+            os.path.join(self.workdir, 'recorder.yaml'), {RECORDER: params}, self.namespace)
+        self.recording = {'path': self.record_path, 'messages': None, 'topics': None,
+                          'complete': False, 'error': None}
+
+    def _start_recorder(self):
+        """Start the recorder (a process, or a node of the executor); a failure is reported."""
+        if self.record_path is None:
+            return
+        opts = self.options
+        if opts.mode == 'processes':
+            self.recorder = NodeProcess(
+                RECORDER, node_command(RECORDER, self.recorder_params_file, self.namespace,
+                                       opts.python), self.env, opts.output).start()
+            self._note(f'started {RECORDER} (pid {self.recorder.pid}): {self.record_path}')
+            return
+        try:
+            node = node_class(RECORDER)(
+                context=self.context,
+                cli_args=['--ros-args', '--params-file', self.recorder_params_file, '-r',
+                          f'__ns:={self.namespace}'])
+        except Exception as exc:  # noqa: B902 - any failure: reported, the run goes on
+            self.recording['error'] = f'recorder failed to start: {exc}'
+            self._note(self.recording['error'])
+            return
+        self.recorder = node
+        self.nodes[RECORDER] = node
+        self.executor.add_node(node)
+
+    def _recorder_failed(self):
+        """Return why the recorder stopped recording (it died), or None."""
+        rec = self.recorder
+        if isinstance(rec, NodeProcess) and rec.died:
+            rec.expected_exit = True
+            rec.join_output(0.5)
+            tail = '\n'.join(list(rec.lines)[-5:])
+            return f'recorder died ({_describe_exit(rec.returncode)})' + \
+                (f'\n--- last output of {RECORDER}:\n{tail}' if tail else '')
+        return None
+
+    def unrecorded_topics(self):
+        """
+        Topics of the graph the recorder has no subscription to (yet).
+
+        The graph's topics are those under the namespace, ``/clock`` and
+        ``/diagnostics`` with a publisher other than the recorder, as the
+        collector's graph view shows them; in process, a subscription counts
+        once it has matched every publisher.
+
+        Returns
+        -------
+        list of str
+
+        """
+        col = self.collector
+        ns = self.namespace
+
+        def is_recorder(info):
+            return info.node_name == RECORDER and info.node_namespace == ns
+        counts = self.recorder.subscription_counts() if isinstance(self.recorder, Node) \
+            else None
+        missing = []
+        for name, _ in col.get_topic_names_and_types():
+            if not (name.startswith(ns + '/') or name in (Topics.CLOCK, Topics.DIAGNOSTICS)):
+                continue
+            publishers = [i for i in col.get_publishers_info_by_topic(name)
+                          if not is_recorder(i)]
+            if not publishers:
+                continue
+            if counts is not None:
+                if counts.get(name, 0) < len(col.get_publishers_info_by_topic(name)):
+                    missing.append(name)
+            elif not any(is_recorder(i) for i in col.get_subscriptions_info_by_topic(name)):
+                missing.append(name)
+        return missing
+
+    def _wait_recorder(self):
+        """Wait until the recorder subscribes to every topic of the graph, so step 0 is in."""
+        if self.recorder is None:
+            return
+        limit = min(self.deadline, time.monotonic() + self.options.start_timeout)
+        while True:
+            missing = self.unrecorded_topics()
+            if not missing:
+                return
+            failed = self._recorder_failed()
+            if failed is None and time.monotonic() >= limit:
+                failed = (f'the recorder did not subscribe to {", ".join(missing)} within '
+                          f'{self.options.start_timeout:g} s')
+            if failed is not None:
+                self.recording['error'] = failed
+                self._note(f'{failed}; the run goes on without a complete recording')
+                return
+            self.check()
+            time.sleep(_POLL)
+
+    def _stop_recorder(self, phase):
+        """
+        Stop the recorder in two phases around the stop of the graph's processes.
+
+        ``'before'``: note whether the recorder died; in process, let it take
+        what is still in its queues (until its count rests). ``'after'`` (the
+        graph's processes are gone, so nothing is in flight any more): SIGINT
+        to the recorder process, wait for it to close the file, then force.
+        The in-process recorder is destroyed with the other nodes.
+        """
+        rec = self.recorder
+        if rec is None:
+            return
+        if phase == 'before':
+            self._recorder_died = self._recorder_failed()
+            if isinstance(rec, Node) and self._thread is not None and self._thread.is_alive():
+                limit = time.monotonic() + _RECORDER_CATCH_UP
+                last, rest = -1, time.monotonic()
+                while time.monotonic() < limit:
+                    if rec.received != last:
+                        last, rest = rec.received, time.monotonic()
+                    elif time.monotonic() - rest >= _RECORDER_REST:
+                        break
+                    time.sleep(_POLL)
+            return
+        if not isinstance(rec, NodeProcess):
+            return
+        rec.send(signal.SIGINT)
+        if rec.wait(max(self.options.stop_timeout, _RECORDER_STOP)) is None:
+            stop_processes([rec], self.options.stop_timeout)
+        rec.join_output()
+        self.exit_codes[RECORDER] = rec.returncode
+        if self._recorder_died and not self.recording['error']:
+            self.recording['error'] = self._recorder_died
+        elif rec.returncode != 0 and not self.recording['error']:
+            self.recording['error'] = f'recorder exited with {_describe_exit(rec.returncode)}'
+
+    def _finish_recording(self):
+        """Read the message and topic counts of the closed recording into :attr:`recording`."""
+        if self.recording is None:
+            return
+        from flexarm_ros.bag import BagError, open_bag
+        rec = self.recording
+        if isinstance(self.recorder, Node) and self.recorder.failure and not rec['error']:
+            rec['error'] = self.recorder.failure
+        try:
+            with open_bag(self.record_path) as bag:
+                rec['messages'], rec['topics'] = bag.message_count, len(bag.topics)
+            rec['complete'] = True
+        except BagError as exc:
+            try:
+                with open_bag(self.record_path, allow_truncated=True) as bag:
+                    rec['messages'], rec['topics'] = bag.message_count, len(bag.topics)
+            except BagError:
+                pass
+            if not rec['error']:
+                rec['error'] = str(exc)
 
     # ------------------------------------------------------------------ start
 
@@ -1056,7 +1281,7 @@ class GraphRun:
 
     def start(self):
         """
-        Start the collector, the nodes (the controller last), open the gate; return once stepping.
+        Start the collector and the nodes, then the plant's stepping; return once it steps.
 
         Raises
         ------
@@ -1089,27 +1314,68 @@ class GraphRun:
         self._thread = threading.Thread(target=self._spin, name='flexarm-run-spin',
                                         daemon=True)
         self._thread.start()
-        first = [n for n in self.names if n != LAST_NODE]
+        self._start_recorder()
         col = self.collector
-        for name in first:
+        for name in self.names:  # the plant takes no step before start_plant()
             self._start_node(name)
         start_limit = min(self.deadline, time.monotonic() + opts.start_timeout)
-        self._wait(lambda: col.ready(LAST_NODE), start_limit,
-                   f'the nodes {", ".join(first)} to come up')
-        if LAST_NODE in self.names:
-            self._start_node(LAST_NODE)
-            start_limit = min(self.deadline, time.monotonic() + opts.start_timeout)
-            self._wait(col.ready, start_limit, f'the {LAST_NODE} to come up')
+        self._wait(col.ready, start_limit, f'the nodes {", ".join(self.names)} to come up')
+        self._wait_recorder()
         time.sleep(_SETTLE)  # the node-to-node links match like the collector's did
         self.plant_start_wall = time.monotonic()
-        col.open_gate()
         start_limit = min(self.deadline, time.monotonic() + opts.start_timeout)
-        self._wait(self._plant_started, start_limit, 'the plant to start stepping')
+        self.start_plant(start_limit)
         return self
 
-    def _plant_started(self):
-        col = self.collector
-        return col.clock_count > 0 or col.last_k['x'] >= 0 or col.completions > 0
+    def start_plant(self, deadline):
+        """
+        Call the plant's ``~/start`` until it steps (it publishes sample 0, then answers).
+
+        The plant refuses while its own view of the loop is not connected (an
+        endpoint it knows of is not matched yet): the call is repeated every
+        :data:`_START_RETRY` seconds.
+
+        Parameters
+        ----------
+        deadline : float
+            ``time.monotonic()`` limit.
+
+        Returns
+        -------
+        str
+            The plant's answer (``started ...`` or ``already running ...``).
+
+        Raises
+        ------
+        OrchestratorError
+            ``timed out ...`` with the plant's last refusal, or a node died.
+
+        """
+        client = self.collector.start_client
+        name = client.srv_name
+        self._wait(client.service_is_ready, deadline, f'the plant service {name}')
+        answer = 'no answer'
+        while True:
+            future = client.call_async(Trigger.Request())
+            try:
+                self._wait(future.done, deadline,
+                           f'the plant to answer {name} (last answer: {answer})')
+            except OrchestratorError:
+                client.remove_pending_request(future)
+                raise
+            response = future.result()
+            if response is None:
+                raise OrchestratorError(f'{name} failed: {future.exception()}')
+            answer = response.message
+            if response.success:
+                self._note(f'plant: {answer}')
+                return answer
+            if time.monotonic() >= deadline:
+                raise OrchestratorError(
+                    f'timed out after {time.monotonic() - self.start_wall:.1f} s waiting for '
+                    f'the plant to accept {name} (last answer: {answer})')
+            self.check()
+            time.sleep(_START_RETRY)
 
     def _node_args(self):
         return ['--ros-args', '--params-file', self.params_file, '-r',
@@ -1241,10 +1507,12 @@ class GraphRun:
         self._stopped = True
         if self.end_wall is None:
             self.end_wall = time.monotonic()
+        self._stop_recorder('before')
         if self.processes:
             codes = stop_processes(self.processes.values(), self.options.stop_timeout)
             self.stop_phases = codes.pop('_phase')
             self.exit_codes = codes
+        self._stop_recorder('after')
         self._stop_spin.set()
         if self._thread is not None:
             self._thread.join(timeout=5.0)
@@ -1266,6 +1534,7 @@ class GraphRun:
                     node.destroy_node()
             except Exception:  # noqa: B902
                 pass
+        self._finish_recording()
         if self._tmp is not None:
             self._tmp.cleanup()
         return self.exit_codes
@@ -1282,6 +1551,8 @@ class GraphRun:
             'nodes': list(self.names),
             'injector': 'injector' in self.names,
         }
+        if self.recording is not None:
+            facts['recording'] = dict(self.recording)
         if col is None:
             return facts
         status = dict(col.plant_status)

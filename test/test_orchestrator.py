@@ -7,10 +7,16 @@ the paper's scenarios; the collected series must equal
 ``Simulation.from_scenario(sc).run()`` (states to 1e-9) and the monitor must
 detect the events within the bounds of ``test_paper.py``. Killed node
 processes, a node that dies, bad input and Ctrl-C are checked through the
-API and through the command line. DDS is isolated: a domain of the test
-run's own, localhost discovery (``ros_helpers.isolate_dds``).
+API and through the command line. With ``record`` the run's bag holds every
+topic of the graph from step 0 on, its ``sim/state`` equal to the collected
+and the offline series. Command lines record into ``tmp_path`` or not at all
+(``--no-record``), never into the working directory. DDS is isolated: a domain
+of the test run's own, localhost discovery (``ros_helpers.isolate_dds``).
 """
 
+import datetime
+import io
+import json
 import os
 import re
 import signal
@@ -22,12 +28,16 @@ import time
 import numpy as np
 import pytest
 from ros_helpers import isolate_dds, wait_for
+import yaml
 
+from flexarm_ros.bag import BagError, open_bag
+from flexarm_ros.cli.run import default_record_path
 from flexarm_ros.core.metrics import summarize
 from flexarm_ros.core.scenario import apply_overrides, load_scenario
 from flexarm_ros.core.simulator import SERIES, Simulation
+from flexarm_ros.nodes.common import index_from_ns, ns_from_stamp, Topics
 from flexarm_ros.orchestrator import (
-    align_unstamped, EXECUTORS, graph_node_names, GraphRun, node_command,
+    align_unstamped, check_record_path, EXECUTORS, graph_node_names, GraphRun, node_command,
     normalize_namespace, ros_environment, run_graph, RunOptions)
 
 DOMAIN = isolate_dds()
@@ -38,10 +48,9 @@ FAULT = ['duration=8', 'events[0].start=4']
 # collisions with O1 at 3-5 s and O2e at 10-12 s: detected at 5.28 s and 11.83 s.
 COLLISIONS = ['duration=13', 'events[0].start=3', 'events[0].end=5',
               'events[1].start=10', 'events[1].end=12']
+# a short actuator_fault run with its event (recording tests)
+SHORT_FAULT = ['duration=1.5', 'events[0].start=1']
 TOL = 1e-9
-#: Commands the collector may miss at the start: the controller, started last,
-#: can match the plant before the collector (see the orchestrator's notes).
-START_RACE = 3
 #: Share of the samples of a best-effort stream (sim/state, estimated_state, the
 #: sensors) the collector may lose on a loaded machine; the loop itself loses none.
 BEST_EFFORT_LOSS = 0.01
@@ -77,9 +86,9 @@ def _check_series(result, ref):
         got = np.asarray(series[key], dtype=float).reshape(n, -1)
         want = np.asarray(ref[key], dtype=float).reshape(n, -1)
         missing = np.flatnonzero(np.isnan(got[:, 0]))
-        if key in ('u', 'ref'):  # reliable topics: nothing lost after the start
-            assert missing.size == 0 or missing[-1] < START_RACE, (key, missing[:10])
-        elif key != 'epsilon':  # best effort: the collector may lose a few samples
+        if key in ('u', 'ref'):  # reliable, and the plant starts once all are connected
+            assert missing.size == 0, (key, missing[:10])
+        else:  # best effort (for epsilon: the monitor's inputs) may lose a few samples
             assert missing.size <= BEST_EFFORT_LOSS * n, (
                 f'{key}: {missing.size} samples missing: {missing[:20]}', result.graph)
         ok = ~np.isnan(got[:, 0])
@@ -87,6 +96,10 @@ def _check_series(result, ref):
         assert diff <= TOL, f'max |{key} - offline| = {diff:.3g}'
         if key in ('x', 'xhat'):
             worst = max(worst, diff)
+    # the monitor's answers filed by their stamps (monitor/stamped), from step 0 on
+    answered = ~np.isnan(series['epsilon'])
+    assert answered[0]
+    np.testing.assert_array_equal(series['flag'][answered], ref['flag'][answered])
     np.testing.assert_array_equal(series['t'], ref['t'])
     have = ~np.isnan(series['lambda_min'])
     np.testing.assert_array_equal(series['dls'][have], ref['dls'][have])
@@ -148,6 +161,27 @@ def test_options_are_checked():
             RunOptions(**kwargs).check()
 
 
+def test_record_path_is_checked(tmp_path):
+    path = tmp_path / 'run.mcap'
+    assert check_record_path(path) == str(path)
+    for bad, match in ((tmp_path / 'run.bag', 'expected a .mcap file'),
+                       (tmp_path / 'no_dir' / 'run.mcap', 'does not exist'),
+                       (tmp_path, 'expected a .mcap file')):
+        with pytest.raises(ValueError, match=match):
+            check_record_path(bad)
+    (tmp_path / 'dir.mcap').mkdir()
+    with pytest.raises(ValueError, match='is a directory'):
+        check_record_path(tmp_path / 'dir.mcap')
+    path.write_bytes(b'old')
+    with pytest.raises(ValueError, match='exists'):
+        RunOptions(record=str(path)).check()
+    RunOptions(record=str(path), record_overwrite=True).check()
+    assert path.read_bytes() == b'old'  # checked, not touched
+    when = datetime.datetime(2024, 5, 6, 7, 8, 9)
+    assert default_record_path('my fault/1', str(tmp_path), when) == str(
+        tmp_path / 'flexarm_my_fault_1_20240506_070809.mcap')
+
+
 def test_unstamped_samples_are_filed_by_value():
     expected = np.array([0.5, 0.4, np.nan, 0.3, 0.2, 0.1, 0.05])
     # step 1 lost by the monitor, step 2 unknown to the collector, step 6 not yet in
@@ -164,8 +198,15 @@ def test_unstamped_samples_are_filed_by_value():
 @pytest.mark.slow
 def test_separate_processes_match_the_offline_run(offline, record_property):
     sc, sim, ref = offline('actuator_fault', FAULT)
-    result = run_graph(sc, RunOptions(mode='processes'))
+    out = io.StringIO()
+    result = run_graph(sc, RunOptions(mode='processes', output=out))
     assert result.status == 'ok', result.error
+    # the plant waited for ~/start, called once every node was connected; no subscriber
+    # with an incompatible QoS (the former start gate) on the plant's topics
+    log = out.getvalue()
+    assert '[flexarm-run] plant: started (lockstep, k = 0)' in log
+    assert 'incompatible' not in log.lower(), [ln for ln in log.splitlines()
+                                               if 'incompatible' in ln.lower()]
     graph = result.graph
     assert graph['nodes'][-1] == 'controller' and graph['mode'] == 'processes'
     assert graph['step_timeouts'] == 0, graph
@@ -177,7 +218,7 @@ def test_separate_processes_match_the_offline_run(offline, record_property):
     speed = graph.get('sim_seconds_per_wall_second')
     record_property('processes_sim_seconds_per_wall_second', speed)
     print(f'processes: {speed} sim s per wall s, max |x - offline| = {worst:.3g}, '
-          f'missing at the collector: {graph.get("missing_samples")} (eps: lost by the monitor)')
+          f'missing at the collector: {graph.get("missing_samples")}')
 
 
 @pytest.mark.slow
@@ -203,6 +244,68 @@ def test_collisions_detected_in_one_process(offline):
     assert [e['kind'] for e in summary['events']] == ['collision', 'collision']
 
 
+#: Topics of the graph, relative to its namespace (the recording tests).
+GRAPH_TOPICS = (Topics.ENCODERS, Topics.TIP_DEFLECTION, Topics.TIP_DEFLECTION_STAMPED,
+                Topics.TORQUE_COMMAND, Topics.REFERENCE, Topics.ESTIMATED_STATE,
+                Topics.ESTIMATED_ENCODERS, Topics.EPSILON, Topics.FLAG, Topics.SIM_STATE,
+                Topics.APPLIED_TORQUE, Topics.EVENTS)
+
+
+def _stamped(bag, topic):
+    """``(message, decoded)`` pairs of a stamped topic."""
+    return [(m, bag.decode(m)) for m in bag.messages(topics=[topic])]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('mode', ['processes', 'in-process'])
+def test_the_recording_holds_every_topic_and_the_series(offline, tmp_path, mode):
+    sc, sim, ref = offline('actuator_fault', SHORT_FAULT)
+    path = tmp_path / 'run.mcap'
+    ns = 'rec_' + mode.replace('-', '_')
+    result = run_graph(sc, RunOptions(mode=mode, namespace=ns, record=str(path)))
+    assert result.status == 'ok', result.error
+    recording = result.graph['recording']
+    assert recording['complete'] and recording['error'] is None, recording
+    n, dt_ns = sc.n_steps, round(sc.dt * 1e9)
+    with open_bag(path) as bag:
+        assert (recording['messages'], recording['topics']) == (bag.message_count,
+                                                                len(bag.topics))
+        expected = {f'/{ns}/{topic}' for topic in GRAPH_TOPICS} | {'/clock', '/diagnostics'}
+        assert expected <= set(bag.topics), expected - set(bag.topics)
+        meta = bag.metadata('flexarm')
+        assert meta['source'] == 'recorder' and meta['namespace'] == f'/{ns}'
+        assert yaml.safe_load(meta['scenario']) == yaml.safe_load(yaml.safe_dump(sc.to_dict()))
+        # sim/state: every recorded sample is the collector's and the offline one
+        x = np.full((n, 8), np.nan)
+        for m, msg in _stamped(bag, f'/{ns}/{Topics.SIM_STATE}'):
+            stamp = ns_from_stamp(msg.header.stamp)
+            assert m.publish_time_ns == stamp and m.log_time_ns <= n * dt_ns  # sim time
+            x[index_from_ns(stamp, sc.dt)] = list(msg.position) + list(msg.velocity)
+        have = ~np.isnan(x[:, 0])
+        assert have[0] and np.count_nonzero(have) >= (1 - BEST_EFFORT_LOSS) * n
+        assert np.max(np.abs(x[have] - ref['x'][have])) <= TOL
+        both = have & ~np.isnan(result.series['x'][:, 0])
+        assert np.max(np.abs(x[both] - result.series['x'][both])) <= TOL
+        # step 0 of the sensors, the estimate and the command are in
+        for topic in (Topics.ENCODERS, Topics.TIP_DEFLECTION_STAMPED, Topics.ESTIMATED_STATE,
+                      Topics.TORQUE_COMMAND):
+            stamps = [ns_from_stamp(msg.header.stamp)
+                      for _, msg in _stamped(bag, f'/{ns}/{topic}')]
+            assert stamps and min(stamps) == 0, topic
+        clocks = [ns_from_stamp(msg.clock) for _, msg in _stamped(bag, '/clock')]
+        assert clocks[0] == 0 and max(clocks) >= (n - 1) * dt_ns
+        names = {status.name for _, msg in _stamped(bag, '/diagnostics')
+                 for status in msg.status}
+        assert {f'/{ns}/plant: plant', f'/{ns}/recorder: recorder'} <= names
+        events = [json.loads(msg.data) for _, msg in _stamped(bag, f'/{ns}/{Topics.EVENTS}')]
+        assert [(e['type'], e['start']) for e in events] == [
+            (ev.type, ev.start) for ev in sc.events]
+        qos = bag.topics[f'/{ns}/{Topics.EVENTS}'].qos_profiles
+        assert qos and all(q.durability.name == 'TRANSIENT_LOCAL' for q in qos)
+    if mode == 'processes':
+        assert result.exit_codes['recorder'] == 0
+
+
 # ----------------------------------------------------------------------------
 # Failures.
 
@@ -215,7 +318,8 @@ def _flag_changes(collector, start=0):
 def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_property):
     """SIGKILL the controller, then the observer; restart each; the loop closes again."""
     # the flag reaches 2 at 0.96 s with a 0.5 s dwell; offline, an observer restarted
-    # from initial_estimate at 1.4-1.7 s brings the flag 2 -> 3 -> 2 by 3.2 s
+    # from initial_estimate at 1.4-1.7 s has converged again by 3.2 s (a monitor that is
+    # not reset would go 2 -> 3 -> 2)
     sc = _scenario('actuator_fault', ['duration=5', 'events=[]', 'monitor.dwell=0.5'])
     opts = RunOptions(mode='processes', namespace='kill',
                       node_params={'plant': {'step_timeout': 0.1}})
@@ -238,7 +342,8 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
             wait_for(lambda: run.check() and col.last_k['u'] > k0 + 100, 120.0,
                      f'commands after the {victim} restart')
         assert run.wait() == 'ok', run.error
-        # the restarted observer starts from initial_estimate; the monitor is not reset
+        # the restarted observer starts from initial_estimate: the monitor sees a new
+        # estimated_encoders publisher, resets to flag 1 and re-arms
         changes = _flag_changes(col, flags_before)
         # the monitor's own account: its /diagnostics status at every flag change
         stamped = [(round(ns * 1e-9, 3), f) for i, (ns, f) in enumerate(col.monitor_flags)
@@ -247,7 +352,12 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
         record_property('monitor_flag_changes', stamped)
         print(f'flag after the observer restart: {changes}; monitor flag changes (t, flag): '
               f'{stamped}; {col.step_timeouts} step timeouts in all')
-        assert changes[0] == 2 and changes[-1] == 2, changes
+        assert 1 in changes, changes
+        first = changes.index(1)  # the answers filed before the reset keep the old flag
+        assert changes[:first] in ([], [2]) and changes[first:] == [1, 2], changes
+        restarted = [f for ns, f in col.monitor_flags if ns * 1e-9 > 1.4]
+        assert 1 in restarted and restarted[-1] == 2, stamped
+        assert col.monitor_status['resets'] == '1', col.monitor_status
         assert col.step_timeouts >= 10
         x, xhat = col.data['x'], col.data['xhat']
         err = np.abs(x[-1, :2] - xhat[-1, :2])
@@ -272,6 +382,15 @@ def test_a_node_that_fails_to_start_fails_the_run():
 def _cli(*args, **kwargs):
     return subprocess.run([sys.executable, '-m', 'flexarm_ros.cli.run', *args],
                           capture_output=True, text=True, timeout=120, **kwargs)
+
+
+def test_unwritable_record_path_exits_2_before_any_node(tmp_path):
+    for path, match in ((tmp_path / 'no_dir' / 'run.mcap', 'does not exist'),
+                        (tmp_path / 'run.txt', 'expected a .mcap file')):
+        proc = _cli('nominal', '-p', 'duration=1', '--record', str(path))
+        assert proc.returncode == 2, proc.stderr
+        assert '--record' in proc.stderr and match in proc.stderr and proc.stdout == ''
+        assert 'started' not in proc.stderr and not os.path.exists(path)
 
 
 def test_bad_scenario_exits_2_naming_the_key():
@@ -324,7 +443,7 @@ def _gone(pid):
 
 @pytest.mark.slow
 def test_cli_dead_node_exits_nonzero_naming_it():
-    cli = _Cli('actuator_fault', '-p', 'duration=30', '--namespace', 'die')
+    cli = _Cli('actuator_fault', '-p', 'duration=30', '--namespace', 'die', '--no-record')
     try:
         wait_for(lambda: cli.seen('stepping started'), 90.0, 'the plant to start')
         pids = cli.pids()
@@ -340,8 +459,30 @@ def test_cli_dead_node_exits_nonzero_naming_it():
 
 
 @pytest.mark.slow
-def test_cli_ctrl_c_shuts_the_graph_down():
-    cli = _Cli('actuator_fault', '-p', 'duration=30', '--namespace', 'intr')
+def test_cli_a_dead_recorder_is_reported_the_run_goes_on(tmp_path):
+    bag_path = tmp_path / 'cut.mcap'
+    cli = _Cli('nominal', '-p', 'duration=1.5', '--namespace', 'cut', '--record', str(bag_path))
+    try:
+        wait_for(lambda: 'recorder' in cli.pids(), 90.0, 'the recorder to start')
+        wait_for(lambda: bag_path.exists(), 90.0, 'the recording to begin')
+        os.kill(cli.pids()['recorder'], signal.SIGKILL)
+        code, out, err = cli.finish(120.0)
+    finally:
+        if cli.proc.poll() is None:
+            cli.proc.kill()
+    assert code == 1, err[-2000:]
+    assert 'scenario nominal' in out  # the run completed: the full summary
+    assert f'recording: {bag_path} (' in out and 'incomplete: recorder died' in out
+    assert 'recorder died (exit code -9 (SIGKILL))' in err
+    with pytest.raises(BagError):
+        open_bag(bag_path)
+
+
+@pytest.mark.slow
+def test_cli_ctrl_c_shuts_the_graph_down(tmp_path):
+    bag_path = tmp_path / 'interrupted.mcap'
+    cli = _Cli('actuator_fault', '-p', 'duration=30', '--namespace', 'intr', '--record',
+               str(bag_path))
     try:
         wait_for(lambda: cli.seen('stepping started'), 90.0, 'the plant to start')
         pids = cli.pids()
@@ -354,8 +495,12 @@ def test_cli_ctrl_c_shuts_the_graph_down():
     assert code == 130, err[-2000:]
     assert 'interrupted by SIGINT' in err
     assert time.monotonic() - t0 < 30.0
-    assert set(pids) >= {'plant', 'observer', 'controller', 'monitor'}
+    assert set(pids) >= {'plant', 'observer', 'controller', 'monitor', 'recorder'}
     wait_for(lambda: all(_gone(pid) for pid in pids.values()), 10.0, 'the nodes to exit')
+    # the recorder was stopped with the graph: a complete file, named in the summary
+    with open_bag(bag_path) as bag:
+        assert bag.topics['/intr/sim/state'].message_count > 0
+        assert f'recording: {bag_path} ({bag.message_count} messages' in out
 
 
 def test_executors_listed():

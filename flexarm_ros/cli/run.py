@@ -7,19 +7,30 @@ Examples::
     flexarm-run nominal --in-process --save run.npz --plot figs/
     flexarm-run my_scenario.yaml --realtime --profile realistic --domain-id 42
     flexarm-run collisions --namespace arm2 --timeout 600 --quiet
+    flexarm-run nominal --record nominal.mcap
+    flexarm-run nominal --no-record
 
 The nodes (plant, observer, controller, monitor, and injector when it exists)
 run as separate processes, or with ``--in-process`` on one executor in this
 process; a collector node records the series, and the summary is the one
-``flexarm-sim`` prints, with a line about the graph. The summary goes to
+``flexarm-sim`` prints, with a line about the graph. Every topic of the graph
+is recorded into an MCAP file (``--record FILE``, replaced if it exists;
+default ``flexarm_<scenario>_<YYYYmmdd_HHMMSS>.mcap`` in the working
+directory; ``--no-record``) by a ``recorder`` node started before the plant
+steps; the summary names the file and its message count. The summary goes to
 stdout, the node output (prefixed ``[node]``) and notes to stderr. Exit
 status: 0 on success, 2 on bad arguments or an invalid scenario
 (``flexarm-run: error: <message>``), 1 when a node died (named, with its exit
 code), the plant diverged, the run timed out or an output could not be
-written; 130 (143) after SIGINT (SIGTERM), once the graph is shut down.
+written (the recording included: a recorder that died does not stop the
+run, but the exit status is 1); 130 (143) after SIGINT (SIGTERM), once the
+graph is shut down.
 """
 
 import argparse
+import datetime
+import os
+import re
 import signal
 import sys
 
@@ -29,7 +40,8 @@ from flexarm_ros.core.scenario import (
     apply_overrides, load_scenario, ScenarioError, SENSOR_PROFILES)
 from flexarm_ros.core.simulator import Simulation
 
-__all__ = ['PROG', 'build_parser', 'format_graph', 'main']
+__all__ = ['PROG', 'build_parser', 'default_record_path', 'format_graph', 'format_recording',
+           'main']
 
 PROG = 'flexarm-run'
 
@@ -72,7 +84,49 @@ def build_parser():
                              'duration in lockstep, duration + 120 in realtime)')
     parser.add_argument('--quiet', action='store_true',
                         help='no node output and no notes on stderr')
+    record = parser.add_mutually_exclusive_group()
+    record.add_argument('--record', metavar='FILE',
+                        help='record every topic of the graph into this .mcap file (replaced '
+                             'if it exists; a directory: the default name in it); default '
+                             'flexarm_<scenario>_<YYYYmmdd_HHMMSS>.mcap in the working '
+                             'directory')
+    record.add_argument('--no-record', action='store_true', help='record nothing')
     return parser
+
+
+def default_record_path(scenario_name, directory=None, now=None):
+    """
+    Return ``flexarm_<scenario>_<YYYYmmdd_HHMMSS>.mcap`` (in ``directory``, default the cwd).
+
+    Parameters
+    ----------
+    scenario_name : str
+        The scenario's name (characters other than letters, digits, ``.``,
+        ``_`` and ``-`` become ``_``).
+    directory : str, optional
+        Where the file goes.
+    now : datetime.datetime, optional
+        The time in the name; default the local time.
+
+    Returns
+    -------
+    str
+
+    """
+    now = now or datetime.datetime.now()
+    name = re.sub(r'[^A-Za-z0-9._-]', '_', str(scenario_name)) or 'run'
+    return os.path.join(directory or os.getcwd(), f'flexarm_{name}_{now:%Y%m%d_%H%M%S}.mcap')
+
+
+def _record_target(args, scenario):
+    """Return the recording's path and whether it may replace a file (path None: none)."""
+    if args.no_record:
+        return None, False
+    if args.record is None:
+        return default_record_path(scenario.name), False
+    if os.path.isdir(args.record):
+        return default_record_path(scenario.name, args.record), False
+    return args.record, True
 
 
 def _error(message):
@@ -90,6 +144,8 @@ def format_graph(graph):
     mode = graph.get('mode')
     where = (f"{len(graph.get('nodes', []))} node processes" if mode == 'processes'
              else f"{len(graph.get('nodes', []))} nodes in one process")
+    if graph.get('recording') is not None:
+        where += ' + recorder'
     parts = [f"{where} (executor {graph.get('executor')})", str(graph.get('clock_mode'))]
     timeouts = graph.get('step_timeouts')
     if graph.get('clock_mode') == 'lockstep':
@@ -110,13 +166,26 @@ def format_graph(graph):
     return 'graph: ' + '; '.join(parts)
 
 
-def _options(args, orchestrator):
+def format_recording(recording):
+    """One line about the recording of a run: its file and message count, or what failed."""
+    count = recording.get('messages')
+    what = f"{count} messages on {recording.get('topics')} topics" if count is not None \
+        else 'no messages readable'
+    line = f"recording: {recording.get('path')} ({what})"
+    if recording.get('error'):
+        first = str(recording['error']).splitlines()[0]
+        line += ': incomplete: ' + first if not recording.get('complete') else ': ' + first
+    return line
+
+
+def _options(args, orchestrator, scenario):
     executor = args.executor or orchestrator.DEFAULT_EXECUTOR
+    record, overwrite = _record_target(args, scenario)
     opts = orchestrator.RunOptions(
         mode='in-process' if args.in_process else 'processes', executor=executor,
         clock_mode='realtime' if args.realtime else 'lockstep', integrator=args.integrator,
         namespace=args.namespace, domain_id=args.domain_id, timeout=args.timeout,
-        output=None if args.quiet else sys.stderr)
+        output=None if args.quiet else sys.stderr, record=record, record_overwrite=overwrite)
     opts.check()
     return opts
 
@@ -157,7 +226,7 @@ def main(argv=None):
         return 2
     from flexarm_ros import orchestrator
     try:
-        opts = _options(args, orchestrator)
+        opts = _options(args, orchestrator, scenario)
     except ValueError as exc:
         _error(str(exc))
         return 2
@@ -174,6 +243,7 @@ def main(argv=None):
 
     series = result.series
     samples = len(series['t']) if series else 0
+    recording = result.graph.get('recording')
     if samples:
         settings = run_settings(scenario, args.integrator, overrides)
         summary = summarize(series, sim.events, sim.dt, scenario.name, settings)
@@ -182,6 +252,8 @@ def main(argv=None):
         summary['graph'] = result.graph
         summary['wall_time'] = result.graph.get('wall_time')
         sys.stdout.write(format_summary(summary) + '\n' + format_graph(result.graph) + '\n')
+        if recording is not None:
+            sys.stdout.write(format_recording(recording) + '\n')
         sys.stdout.flush()
         try:
             write_outputs(args, summary, series, scenario, sim.events,
@@ -189,12 +261,18 @@ def main(argv=None):
         except OSError as exc:
             _error(f'cannot write output: {exc}')
             return 1
+    elif recording is not None:
+        sys.stdout.write(format_recording(recording) + '\n')
+        sys.stdout.flush()
     if result.status == 'interrupted':
         _error(result.error)
         signum = result.signum or signal.SIGINT
         return 128 + int(signum)
     if result.status != 'ok':
         _error(result.error or result.status)
+        return 1
+    if recording is not None and recording.get('error'):
+        _error(f"recording {recording['path']}: {recording['error']}")
         return 1
     return 0
 

@@ -1,0 +1,292 @@
+"""
+The ``recorder`` node: what it records, with which QoS, and how its files end.
+
+In process (the ``ros`` harness): test publishers with the suite's QoS
+(JointState best effort, String transient local published before the
+recorder exists, Float64 reliable), the ``topics`` restriction and a publisher
+that comes up late; the files are read back with ``open_bag`` and with
+rosbags' ``AnyReader``. As a process (``python -m flexarm_ros.nodes.recorder``):
+SIGINT and SIGTERM give a complete file, SIGKILL leaves the flushed chunks
+readable with ``allow_truncated=True``, an unwritable path ends the node with a
+clear message and exit status 1.
+"""
+
+import datetime
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+import pytest
+from rclpy.exceptions import ParameterException
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_helpers import wait_for
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String
+
+from flexarm_ros.bag import BagError, open_bag
+from flexarm_ros.nodes.common import COMMAND_QOS, EVENTS_QOS, SENSOR_QOS
+from flexarm_ros.nodes.recorder import default_path, RecorderNode
+
+#: A reliable publisher deep enough that a burst reaches a subscriber in another process.
+DEEP_RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+def _recorder(ros, namespace, path, **params):
+    overrides = [Parameter('path', value=str(path))]
+    overrides += [Parameter(key, value=value) for key, value in params.items()]
+    return ros.add(RecorderNode(context=ros.context, namespace=namespace,
+                                parameter_overrides=overrides))
+
+
+def _joint(k):
+    msg = JointState()
+    msg.header.stamp.sec = k + 1
+    msg.name = ['joint1']
+    msg.position = [float(k)]
+    return msg
+
+
+def _subscribed(node, topic, name='recorder'):
+    return any(info.node_name == name for info in node.get_subscriptions_info_by_topic(topic))
+
+
+# ----------------------------------------------------------------------------
+# In process.
+
+def test_default_path_is_timestamped(tmp_path):
+    when = datetime.datetime(2024, 5, 6, 7, 8, 9)
+    assert default_path(str(tmp_path), when) == str(tmp_path / 'flexarm_20240506_070809.mcap')
+    assert default_path(now=when) == os.path.abspath('flexarm_20240506_070809.mcap')
+
+
+def test_records_every_message_with_the_publishers_qos(ros, cleanup, tmp_path):
+    ns = '/rec_all'
+    path = tmp_path / 'all.mcap'
+    pub_node = ros.node('publishers', namespace=ns)
+    events = pub_node.create_publisher(String, 'sim/events', EVENTS_QOS)
+    for text in ('first', 'second'):  # before the recorder exists: transient local
+        events.publish(String(data=text))
+    joints = pub_node.create_publisher(JointState, 'joints', SENSOR_QOS)
+    values = pub_node.create_publisher(Float64, 'value', COMMAND_QOS)
+    rec = _recorder(ros, ns, path, discovery_period=0.1)
+    assert rec.get_parameter('use_sim_time').value is False
+    topics = {f'{ns}/sim/events', f'{ns}/joints', f'{ns}/value'}
+    wait_for(lambda: topics <= set(rec.topics), 10.0, 'the recorder to subscribe')
+    wait_for(lambda: joints.get_subscription_count() >= 1
+             and values.get_subscription_count() >= 1, 10.0, 'the subscriptions to match')
+    wait_for(lambda: rec.received_counts()[f'{ns}/sim/events'] == 2, 10.0, 'the old events')
+    n = 40
+    for k in range(n):
+        joints.publish(_joint(k))
+        values.publish(Float64(data=0.5 * k))
+        wait_for(lambda: rec.received_counts()[f'{ns}/joints'] == k + 1
+                 and rec.received_counts()[f'{ns}/value'] == k + 1, 5.0, f'message {k}')
+    ros.remove(rec)
+    assert rec.written == rec.received and rec.dropped == 0
+
+    with open_bag(path) as bag:
+        assert topics <= set(bag.topics)
+        assert bag.topics[f'{ns}/joints'].type == 'sensor_msgs/msg/JointState'
+        assert [bag.topics[t].message_count for t in sorted(topics)] == [n, 2, n]
+        qos = {t: bag.topics[t].qos_profiles for t in topics}
+        assert [(q.reliability, q.durability) for q in qos[f'{ns}/joints']] == [
+            (ReliabilityPolicy.BEST_EFFORT, DurabilityPolicy.VOLATILE)]
+        assert [(q.reliability, q.durability) for q in qos[f'{ns}/sim/events']] == [
+            (ReliabilityPolicy.RELIABLE, DurabilityPolicy.TRANSIENT_LOCAL)]
+        assert [(q.reliability, q.durability) for q in qos[f'{ns}/value']] == [
+            (ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE)]
+        assert bag.metadata('flexarm') == {'source': 'recorder', 'namespace': ns}
+        msgs = list(bag.messages(topics=[f'{ns}/joints']))
+        assert [bag.decode(m).position[0] for m in msgs] == [float(k) for k in range(n)]
+        # publish_time: the header stamp; log_time: the (wall) clock of the recorder
+        assert [m.publish_time_ns for m in msgs] == [(k + 1) * 10 ** 9 for k in range(n)]
+        assert all(m.log_time_ns > 10 ** 18 for m in msgs)
+        assert [bag.decode(m).data for m in bag.messages(topics=[f'{ns}/value'])] == [
+            0.5 * k for k in range(n)]
+        assert [bag.decode(m).data for m in bag.messages(topics=[f'{ns}/sim/events'])] == [
+            'first', 'second']
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import get_typestore, Stores
+    with AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        counts = {c.topic: c.msgcount for c in reader.connections}
+        assert counts[f'{ns}/joints'] == n and counts[f'{ns}/sim/events'] == 2
+        conn = [c for c in reader.connections if c.topic == f'{ns}/value']
+        got = [reader.deserialize(raw, c.msgtype).data
+               for c, _, raw in reader.messages(connections=conn)]
+        assert got == [0.5 * k for k in range(n)]
+
+
+def test_topics_parameter_restricts_the_recording(ros, cleanup, tmp_path):
+    ns = '/rec_some'
+    path = tmp_path / 'some.mcap'
+    pub_node = ros.node('publishers', namespace=ns)
+    kept = pub_node.create_publisher(Float64, 'kept', COMMAND_QOS)
+    other = pub_node.create_publisher(Float64, 'other', COMMAND_QOS)
+    rec = _recorder(ros, ns, path, topics=['kept'], discovery_period=0.1)
+    wait_for(lambda: f'{ns}/kept' in rec.topics and kept.get_subscription_count() >= 1,
+             10.0, 'the recorder to subscribe')
+    for k in range(5):
+        kept.publish(Float64(data=float(k)))
+        other.publish(Float64(data=-1.0))
+    wait_for(lambda: rec.received_counts()[f'{ns}/kept'] == 5, 5.0, 'the messages')
+    time.sleep(0.3)  # two more discovery rounds: still only the listed topic
+    assert set(rec.topics) == {f'{ns}/kept'}
+    ros.remove(rec)
+    with open_bag(path) as bag:
+        assert set(bag.topics) == {f'{ns}/kept'}  # not even /diagnostics
+        assert [bag.decode(m).data for m in bag.messages()] == [0.0, 1.0, 2.0, 3.0, 4.0]
+
+
+def test_a_late_publisher_is_discovered(ros, cleanup, tmp_path):
+    ns = '/rec_late'
+    path = tmp_path / 'late.mcap'
+    rec = _recorder(ros, ns, path, discovery_period=0.1)
+    time.sleep(0.3)
+    assert f'{ns}/late' not in rec.topics
+    pub_node = ros.node('late_publisher', namespace=ns)
+    late = pub_node.create_publisher(Float64, 'late', COMMAND_QOS)
+    wait_for(lambda: late.get_subscription_count() >= 1, 10.0, 'the recorder to find it')
+    for k in range(3):
+        late.publish(Float64(data=float(k)))
+    wait_for(lambda: rec.received_counts()[f'{ns}/late'] == 3, 5.0, 'the messages')
+    ros.remove(rec)
+    with open_bag(path) as bag:
+        assert [bag.decode(m).data for m in bag.messages(topics=[f'{ns}/late'])] == [
+            0.0, 1.0, 2.0]
+        assert '/diagnostics' in bag.topics  # its own status, at least
+
+
+@pytest.mark.parametrize('params, match', [
+    ({'compression': 'bz2'}, 'compression'),
+    ({'chunk_size': 10}, 'chunk_size'),
+    ({'scenario': 'a: [b'}, 'scenario: not valid YAML'),
+    ({'topics': ['bad name!']}, 'not a valid topic name'),
+])
+def test_bad_parameters_are_refused(ros, tmp_path, params, match):
+    with pytest.raises((ValueError, ParameterException), match=match):
+        RecorderNode(context=ros.context, namespace='rec_bad', parameter_overrides=[
+            Parameter('path', value=str(tmp_path / 'x.mcap'))] + [
+            Parameter(k, value=v) for k, v in params.items()])
+    assert not (tmp_path / 'x.mcap').exists()
+
+
+def test_an_existing_file_needs_overwrite(ros, tmp_path):
+    path = tmp_path / 'old.mcap'
+    path.write_bytes(b'precious')
+    with pytest.raises(ValueError, match='cannot record: .*exists'):
+        RecorderNode(context=ros.context, namespace='rec_old',
+                     parameter_overrides=[Parameter('path', value=str(path))])
+    assert path.read_bytes() == b'precious'
+
+
+# ----------------------------------------------------------------------------
+# As a process.
+
+class _Process:
+    """A recorder process in namespace ``ns`` and a harness node watching its status."""
+
+    def __init__(self, ros, ns, path, *params):
+        cmd = [sys.executable, '-m', 'flexarm_ros.nodes.recorder', '--ros-args',
+               '-r', f'__ns:={ns}', '-p', f'path:={path}']
+        for param in params:
+            cmd += ['-p', param]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                     text=True)
+        self.status_name = f'{ns}/recorder: recorder'
+        self.status = {}
+        self.node = ros.node(f'watch_{ns.strip("/")}', namespace=ns)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._diagnostics,
+                                      COMMAND_QOS)
+
+    def _diagnostics(self, msg):
+        for status in msg.status:
+            if status.name == self.status_name:
+                self.status = {kv.key: kv.value for kv in status.values}
+
+    def written(self):
+        return int(self.status.get('written', -1))
+
+    def finish(self, sig, timeout=30.0):
+        self.proc.send_signal(sig)
+        out, _ = self.proc.communicate(timeout=timeout)
+        return self.proc.returncode, out
+
+    def close(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.communicate()
+
+
+def _publish_values(ros, process, ns, n, qos=DEEP_RELIABLE, msg=None):
+    pub_node = ros.node(f'pub_{ns.strip("/")}', namespace=ns)
+    topic, msg_type = ('value', Float64) if msg is None else ('joints', JointState)
+    pub = pub_node.create_publisher(msg_type, topic, qos)
+    wait_for(lambda: process.proc.poll() is None and pub.get_subscription_count() >= 1,
+             60.0, 'the recorder process to subscribe')
+    for k in range(n):
+        pub.publish(Float64(data=float(k)) if msg is None else msg(k))
+    return f'{ns}/{topic}'
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_closes_the_file_completely(ros, cleanup, tmp_path, sig):
+    ns = f'/rec_{sig.name.lower()}'
+    path = tmp_path / 'signal.mcap'
+    process = _Process(ros, ns, path, 'discovery_period:=0.1', 'topics:=[value]')
+    try:
+        n = 200
+        topic = _publish_values(ros, process, ns, n)
+        wait_for(lambda: process.written() >= n, 30.0, 'the recorder status')
+        code, out = process.finish(sig)
+    finally:
+        process.close()
+    assert code == 0, out
+    assert 'Traceback' not in out
+    assert f'recorded {n} messages on 1 topics to {path}' in out
+    with open_bag(path) as bag:  # complete: summary and footer
+        assert bag.warnings == []
+        assert bag.topics[topic].message_count == n
+        assert [bag.decode(m).data for m in bag.messages(topics=[topic])] == [
+            float(k) for k in range(n)]
+        assert bag.metadata('flexarm')['namespace'] == ns
+
+
+@pytest.mark.slow
+def test_sigkill_leaves_the_flushed_messages_readable(ros, cleanup, tmp_path):
+    ns = '/rec_kill'
+    path = tmp_path / 'killed.mcap'
+    process = _Process(ros, ns, path, 'discovery_period:=0.1', 'chunk_size:=1024',
+                       'compression:=none', 'topics:=[joints]')
+    try:
+        n = 300
+        topic = _publish_values(ros, process, ns, n, msg=_joint)
+        wait_for(lambda: process.written() >= n, 30.0, 'the recorder status')
+        code, _ = process.finish(signal.SIGKILL)
+    finally:
+        process.close()
+    assert code == -signal.SIGKILL
+    with pytest.raises(BagError):
+        open_bag(path)
+    with open_bag(path, allow_truncated=True) as bag:
+        assert bag.warnings
+        got = [bag.decode(m).position[0] for m in bag.messages(topics=[topic])]
+    # every chunk but the last one in progress: a prefix of the stream, in order
+    assert n - 50 <= len(got) <= n
+    assert got == [float(k) for k in range(len(got))]
+
+
+def test_an_unwritable_path_ends_the_node_with_a_clear_message(tmp_path):
+    path = tmp_path / 'no_such_dir' / 'x.mcap'
+    proc = subprocess.run([sys.executable, '-m', 'flexarm_ros.nodes.recorder', '--ros-args',
+                           '-p', f'path:={path}'], capture_output=True, text=True, timeout=60)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 1
+    assert 'cannot record' in out and 'does not exist' in out and str(path.parent) in out
+    assert 'Traceback' not in out
+    assert not path.parent.exists()
