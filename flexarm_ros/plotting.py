@@ -14,7 +14,8 @@ from a recording) and writes
                     and the clamped angles against their references.
 
 Event windows (faults red, collisions orange) are shaded on every axis. A
-figure whose series are missing from the dict is skipped. Long series are
+figure none of whose series is in the dict is skipped, and a line whose series
+is missing is left out (a recording may hold only some topics). Long series are
 reduced to at most ``max_points`` points per line by keeping the minimum and
 the maximum of each bucket, so that spikes and oscillation envelopes survive.
 
@@ -135,12 +136,15 @@ def _figure(rows, cols, height):
 
 def _states(pl, title):
     fig, axes = _figure(4, 2, 10.0)
-    x, xh = pl.col('x'), pl.col('xhat')
+    x = pl.col('x') if pl.has('x') else None
+    xh = pl.col('xhat') if pl.has('xhat') else None
     for i in range(8):
         ax = axes[i % 4, i // 4]
         pl.shade(ax, with_labels=i == 0)
-        pl.line(ax, x[:, i], color='black', ls='--', lw=1.0, label='actual')
-        pl.line(ax, xh[:, i], color='tab:blue', lw=1.0, label='estimated')
+        if x is not None:
+            pl.line(ax, x[:, i], color='black', ls='--', lw=1.0, label='actual')
+        if xh is not None:
+            pl.line(ax, xh[:, i], color='tab:blue', lw=1.0, label='estimated')
         ax.set_ylabel(_STATE_LABELS[i % 4][i // 4])
     axes[0, 0].legend(loc='best', fontsize='small')
     pl.finish(axes.flat, axes[-1])
@@ -149,11 +153,13 @@ def _states(pl, title):
 
 
 def _ref_axes(pl, axes, with_estimate=True):
-    y, ref = pl.col('y'), pl.col('ref')
+    y = pl.col('y')
+    ref = pl.col('ref') if pl.has('ref') else None
     for j, ax in enumerate(axes):
         pl.shade(ax)
-        pl.line(ax, ref[:, j], color='tab:red', ls='--', lw=1.0,
-                label=rf'$\theta_{{c{j + 1},des}}$')
+        if ref is not None:
+            pl.line(ax, ref[:, j], color='tab:red', ls='--', lw=1.0,
+                    label=rf'$\theta_{{c{j + 1},des}}$')
         pl.line(ax, y[:, j], color='black', lw=1.0, label=rf'$\theta_{{c{j + 1}}}$ measured')
         if with_estimate and pl.has('yhat'):
             pl.line(ax, pl.col('yhat', j), color='tab:blue', lw=0.8, alpha=0.8,
@@ -183,7 +189,7 @@ def _monitor(pl, title, threshold):
     fig, axes = _figure(2, 1, 6.5)
     ax_eps, ax_flag = axes[:, 0]
     pl.shade(ax_eps)
-    eps = pl.col('epsilon')
+    eps = pl.col('epsilon') if pl.has('epsilon') else np.full(pl.t.shape, np.nan)
     tiny = np.finfo(float).tiny
     positive = eps[np.isfinite(eps) & (eps > 0)]
     floor = max(tiny, float(positive.min()) if positive.size else 1e-16)
@@ -196,7 +202,7 @@ def _monitor(pl, title, threshold):
     ax_eps.set_ylabel(r'$\varepsilon$ [rad$^2$]')
     ax_eps.legend(loc='best', fontsize='small')
     pl.shade(ax_flag, with_labels=False)
-    flag = np.asarray(pl.s['flag']).reshape(-1)
+    flag = np.asarray(pl.s['flag']).reshape(-1) if pl.has('flag') else np.zeros(0)
     if flag.size:
         # Exact steps: only the switch points and the end are needed.
         idx = np.concatenate([[0], np.flatnonzero(flag[1:] != flag[:-1]) + 1])
@@ -214,14 +220,19 @@ def _monitor(pl, title, threshold):
 
 def _torques(pl, title):
     fig, axes = _figure(2, 2, 7.0)
-    u, um = pl.col('u'), pl.col('u_motor')
-    ue = pl.col('u_ext') if pl.has('u_ext') else np.zeros_like(um)
+    u = pl.col('u') if pl.has('u') else None
+    um = pl.col('u_motor') if pl.has('u_motor') else None
+    if um is not None:
+        ue = pl.col('u_ext') if pl.has('u_ext') else np.zeros_like(um)
     for j in range(2):
         ax = axes[0, j]
         pl.shade(ax)
-        pl.line(ax, u[:, j], color='black', ls='--', lw=1.0, label=f'$u_{j + 1}$ commanded')
-        pl.line(ax, um[:, j] + ue[:, j], color='tab:blue', lw=1.0,
-                label=f'$u_{{m{j + 1}}} + u_{{ext{j + 1}}}$ applied')
+        if u is not None:
+            pl.line(ax, u[:, j], color='black', ls='--', lw=1.0,
+                    label=f'$u_{j + 1}$ commanded')
+        if um is not None:
+            pl.line(ax, um[:, j] + ue[:, j], color='tab:blue', lw=1.0,
+                    label=f'$u_{{m{j + 1}}} + u_{{ext{j + 1}}}$ applied')
         ax.set_ylabel(f'torque {j + 1} [N m]')
         ax.legend(loc='best', fontsize='small')
     if pl.has('y', 'ref'):
@@ -231,9 +242,10 @@ def _torques(pl, title):
     return fig
 
 
+#: Series of each figure: it is drawn when at least one of them is in the dict.
 _NEEDS = {
     'states': ('x', 'xhat'),
-    'outputs': ('y', 'ref'),
+    'outputs': ('y',),
     'monitor': ('epsilon', 'flag'),
     'torques': ('u', 'u_motor'),
 }
@@ -304,7 +316,7 @@ def plot_run(series, events, out_dir, name, formats=('png', 'svg'), threshold=No
     }
     written = []
     for fig_name in FIGURES:
-        if not pl.has(*_NEEDS[fig_name]):
+        if not any(pl.has(key) for key in _NEEDS[fig_name]):
             continue
         fig = makers[fig_name]()
         for fmt in formats:

@@ -279,3 +279,101 @@ def test_plot_run_on_a_plain_dict(tmp_path):
     assert all(os.path.getsize(p) > 1000 for p in paths)
     with pytest.raises(ValueError, match='formats'):
         plot_run(series, [], tmp_path, 'rec', formats=('bmpx',))
+
+
+# ----------------------------------------------------------------------------
+# --record
+
+def test_record_writes_the_bag_and_changes_nothing_else(tmp_path, capsys):
+    from flexarm_ros.bag import open_bag
+    from flexarm_ros.bag.series import series_from_bag
+    path = short_scenario(str(tmp_path))
+    args = [path, '-p', 'duration=1', '-p', 'events[0].start=0.5', '-p', 'events[0].end=0.8',
+            '--quiet']
+    assert main(args + ['--summary', str(tmp_path / 'a.json')]) == 0
+    plain = capsys.readouterr()
+    bag = tmp_path / 'run.mcap'
+    assert main(args + ['--summary', str(tmp_path / 'b.json'), '--save',
+                        str(tmp_path / 'b.npz'), '--record', str(bag)]) == 0
+    recorded = capsys.readouterr()
+    assert recorded.err == '' and recorded.out == plain.out
+    a, b = (json.loads((tmp_path / f'{n}.json').read_text()) for n in 'ab')
+    a.pop('wall_time')
+    b.pop('wall_time')
+    assert a == b
+    data = np.load(tmp_path / 'b.npz')
+    with open_bag(bag) as reader:
+        assert reader.topics['/flexarm/encoders'].message_count == 1000
+        rec = series_from_bag(reader)
+    np.testing.assert_array_equal(rec.series['y'], data['y'])
+    np.testing.assert_array_equal(rec.series['flag'], data['flag'])
+    assert rec.metadata['integrator'] == 'rk4' and rec.scenario.name == 'short'
+
+
+@pytest.mark.parametrize('where, text', [
+    ('missing_dir/run.mcap', 'does not exist'),
+    ('run.bag', 'expected a .mcap file'),
+    ('dir.mcap', 'is a directory'),
+    ('locked/run.mcap', 'not writable'),
+])
+def test_record_bad_path_fails_before_the_run(tmp_path, capsys, where, text):
+    (tmp_path / 'dir.mcap').mkdir()
+    (tmp_path / 'locked').mkdir(mode=0o500)
+    if where.startswith('locked') and os.access(tmp_path / 'locked', os.W_OK):
+        pytest.skip('running as a user who may write anywhere')
+    assert main(['nominal', '--record', str(tmp_path / where)]) == 2
+    out, err = capsys.readouterr()
+    assert out == '' and '%' not in err  # no summary, no progress: the run did not start
+    assert err.startswith('flexarm-sim: error: --record: ') and text in err
+    assert err.count('\n') == 1
+    assert sorted(p.name for p in tmp_path.rglob('*')) == ['dir.mcap', 'locked']
+
+
+def test_record_replaces_a_file_only_when_complete(tmp_path, monkeypatch):
+    from flexarm_ros.bag import open_bag
+    from flexarm_ros.core.simulator import Simulation
+    bag = tmp_path / 'run.mcap'
+    bag.write_bytes(b'old recording')
+    real_run = Simulation.run
+
+    def interrupted(self, progress=None, chunk_seconds=1.0):
+        assert (tmp_path / 'run.mcap.partial').exists()  # the bag is open during the run
+        raise KeyboardInterrupt
+    monkeypatch.setattr(Simulation, 'run', interrupted)
+    assert main(['nominal', '-p', 'duration=0.2', '--record', str(bag), '--quiet']) == 130
+    assert bag.read_bytes() == b'old recording'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['run.mcap']
+    monkeypatch.setattr(Simulation, 'run', real_run)
+    assert main(['nominal', '-p', 'duration=0.2', '--record', str(bag), '--quiet']) == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['run.mcap']
+    with open_bag(bag) as reader:
+        assert reader.topics['/flexarm/encoders'].message_count == 200
+
+
+def test_record_bad_scenario_creates_no_bag(tmp_path):
+    bag = tmp_path / 'run.mcap'
+    assert main(['nominal', '-p', 'observer.eta=-1', '--record', str(bag)]) == 2
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_record_of_a_diverged_run(tmp_path, capsys):
+    from flexarm_ros.bag.series import series_from_bag
+    from flexarm_ros.cli.analyze import main as analyze_main
+    bag = tmp_path / 'div.mcap'
+    rc = main(['nominal', '-p', 'duration=3', '-p', 'observer.field=closed_loop',
+               '-p', 'observer.eta=1e-12', '-p', 'observer.sigma=1e-6', '--quiet',
+               '--save', str(tmp_path / 'r.npz'), '--record', str(bag)])
+    assert rc == 1
+    data = np.load(tmp_path / 'r.npz')
+    rec = series_from_bag(bag)
+    assert rec.n == data['t'].shape[0] < 3000
+    assert any('covers' in note for note in rec.notes)
+    np.testing.assert_array_equal(rec.series['xhat'], data['xhat'])
+    capsys.readouterr()
+    # the re-run diverges too (same kernels, same data): exit 1, partial summary
+    out_json = tmp_path / 'a.json'
+    assert analyze_main([str(bag), '--summary', str(out_json), '--quiet']) == 1
+    err = capsys.readouterr().err
+    assert err.startswith('flexarm-analyze: error: ') and 'non-finite' in err
+    summary = json.loads(out_json.read_text())
+    assert summary['status'] == 'diverged' and summary['samples'] == rec.n

@@ -7,6 +7,14 @@ Examples::
     flexarm-sim nominal --summary nominal.json --plot figs/
     flexarm-sim actuator_fault -p observer.eta=1e-2 -p duration=20 --save run.npz
     flexarm-sim my_scenario.yaml --integrator euler --quiet --save run.csv
+    flexarm-sim collisions --record collisions.mcap
+
+``--record`` writes the messages the node graph would have published for the
+run (topics, types, stamps, QoS, ``/diagnostics``, ``sim/events``) as an MCAP
+bag (:func:`flexarm_ros.bag.offline.write_sim_bag`), which ``flexarm-analyze``,
+``flexarm-plot`` and ``ros2 bag`` read. The bag is created (as ``PATH.partial``)
+before the run, so that a path that cannot be written fails at once, and
+replaces ``PATH`` when it is complete.
 
 The formatted summary goes to stdout, the progress bar and notes to stderr.
 Exit status: 0 on success, 2 on bad arguments or an invalid scenario
@@ -52,6 +60,10 @@ def build_parser():
     parser.add_argument('--save', metavar='FILE',
                         help='write all time series (.npz compressed, or .csv with a header)')
     parser.add_argument('--plot', metavar='DIR', help='write the figures (png and svg)')
+    parser.add_argument('--record', metavar='PATH',
+                        help="write the run as the node graph's messages to an MCAP bag "
+                             '(a .mcap file, replaced if it exists; needs the ROS 2 Python '
+                             'packages)')
     parser.add_argument('--integrator', choices=('rk4', 'euler'), default='rk4',
                         help='plant integrator (default: %(default)s)')
     parser.add_argument('--quiet', action='store_true',
@@ -212,6 +224,61 @@ def write_outputs(args, summary, series, scenario, events, note):
         note(f'wrote {len(paths)} figures to {args.plot}')
 
 
+def _open_record(path):
+    """
+    Create the ``--record`` bag before the run, as ``PATH.partial`` next to ``PATH``.
+
+    Returns
+    -------
+    tuple or str
+        ``(writer, PATH)``, or the error message. ``PATH`` is replaced once the
+        bag is complete (:func:`_finish_record`), not before.
+
+    """
+    try:
+        from flexarm_ros.bag import BagError, BagWriter
+    except ImportError as exc:  # rclpy or a message package missing
+        return f'--record needs the ROS 2 Python packages (rclpy, messages): {exc}'
+    target = os.path.abspath(path)
+    if os.path.splitext(target)[1].lower() != '.mcap':
+        return f'--record: expected a .mcap file, got {path!r}'
+    if os.path.isdir(target):
+        return f'--record: {path!r} is a directory'
+    if os.path.lexists(target) and not (os.path.isfile(target)
+                                        and os.access(target, os.W_OK)):
+        return f'--record: {path!r} exists and cannot be replaced'
+    try:
+        return BagWriter(target + '.partial', overwrite=True), target
+    except BagError as exc:
+        return f'--record: {exc}'.replace('.mcap.partial', '.mcap')
+
+
+def _finish_record(record, scenario, series, integrator, wall_time):
+    """Write the run into the ``--record`` bag and move it to its path; return that path."""
+    from flexarm_ros.bag.offline import write_sim_bag
+    writer, target = record
+    try:
+        write_sim_bag(writer, scenario, series, metadata={'integrator': integrator},
+                      wall_time=wall_time)
+        os.replace(writer.path, target)
+    except BaseException:
+        _discard_record(record)
+        raise
+    return target
+
+
+def _discard_record(record):
+    """Close and delete the partial ``--record`` bag of a run that did not finish."""
+    if record is None:
+        return
+    writer = record[0]
+    writer.close()
+    try:
+        os.unlink(writer.path)
+    except OSError:
+        pass
+
+
 def _note(args, text):
     if not args.quiet:
         sys.stderr.write(text + '\n')
@@ -256,6 +323,12 @@ def main(argv=None):
     except (ScenarioError, ValueError) as exc:
         _error(str(exc))
         return 2
+    record = None
+    if args.record is not None:
+        record = _open_record(args.record)
+        if isinstance(record, str):
+            _error(record)
+            return 2
 
     progress = None if args.quiet else sys.stderr
     status, failure = 'ok', None
@@ -269,6 +342,7 @@ def main(argv=None):
     except KeyboardInterrupt:
         sys.stderr.write('\n')
         _error('interrupted')
+        _discard_record(record)
         return 130
 
     summary = summarize(series, sim.events, sim.dt, scenario.name,
@@ -280,11 +354,23 @@ def main(argv=None):
     sys.stdout.write(format_summary(summary) + '\n')
     sys.stdout.flush()
 
+    output_failed = False
     try:
         write_outputs(args, summary, series, scenario, sim.events,
                       lambda text: _note(args, f'{PROG}: {text}'))
     except OSError as exc:
         _error(f'cannot write output: {exc}')
+        output_failed = True
+    if record is not None:
+        from flexarm_ros.bag import BagError
+        try:
+            path = _finish_record(record, scenario, series, args.integrator,
+                                  sim.wall_time if status == 'ok' else None)
+            _note(args, f'{PROG}: wrote {path} ({record[0].message_count} messages)')
+        except (BagError, OSError) as exc:
+            _error(f'cannot write the bag: {exc}')
+            output_failed = True
+    if output_failed:
         return 1
     if failure is not None:
         _error(failure)

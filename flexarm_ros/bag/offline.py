@@ -1,0 +1,408 @@
+"""
+Recordings of offline runs: the messages the node graph would have published.
+
+:func:`sim_messages` turns the series of an offline run
+(:meth:`Simulation.run <flexarm_ros.core.simulator.Simulation.run>`) into the
+messages the node graph publishes for the same run, with the topics, types,
+stamps and contents of the nodes (:mod:`flexarm_ros.nodes.plant`,
+``observer``, ``controller``, ``monitor``, ``injector``), built with the same
+helpers (:func:`~flexarm_ros.nodes.common.joint_state`,
+:func:`~flexarm_ros.nodes.common.stamp_ns`, the core's
+:func:`~flexarm_ros.core.model.clamped_angles`). :func:`write_sim_bag` writes
+them with :class:`~flexarm_ros.bag.BagWriter`, each channel with the QoS its
+publishers offer (:data:`SIM_TOPICS`), and the ``flexarm`` metadata record
+(scenario, source, namespace), so that a bag of ``flexarm-sim --record`` and
+one of the node graph's recorder read back the same way
+(:func:`flexarm_ros.bag.series.series_from_bag`).
+
+Per step ``k``, stamped and logged at ``t_k = stamp_ns(k, dt)``, in the order
+the lockstep graph publishes: ``/clock``, ``sim/state``, ``encoders``,
+``tip_deflection``, ``tip_deflection/stamped`` (plant); ``estimated_encoders``,
+``estimated_state`` (observer); ``torque_command``, ``reference``
+(controller); ``monitor/epsilon``, ``monitor/flag``, ``monitor/stamped``
+(monitor); ``sim/applied_torque`` (plant, after the step). ``/diagnostics``
+carries the statuses the nodes publish: plant, observer and controller once
+per second of sim time, the monitor once per second and at every flag
+change, and the plant's ``run complete`` after the last step. The scenario's
+events go first, on ``sim/events`` at time 0, as the plant publishes its
+initial events (the injector's format: ``source: scenario``, ``action:
+schedule``).
+
+Not reproduced: values that depend on the wall clock (the plant's
+``sim_seconds_per_wall_second`` is the offline run's real-time factor when
+given, else NaN) and the injector's own status.
+"""
+
+import json
+import os
+import re
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64, String, UInt8
+import yaml
+
+from flexarm_ros.bag import BagWriter, DEFAULT_CHUNK_SIZE, type_name_of
+from flexarm_ros.core.model import clamped_angles
+# _kv is the formatting of FlexarmNode.publish_status (private to nodes.common).
+from flexarm_ros.nodes.common import (
+    _kv, CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENTS_QOS, joint_state, JOINTS, NAMESPACE,
+    SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, TIP_NAME, Topics)
+from flexarm_ros.nodes.monitor import FLAG_STATUS, STAMPED_NAMES
+
+__all__ = [
+    'METADATA_NAME',
+    'MONITOR_STAMPED_NAMES',
+    'SIM_TOPICS',
+    'SOURCE',
+    'normalize_namespace',
+    'scheduled_events',
+    'sim_messages',
+    'sim_topics',
+    'status_name',
+    'write_sim_bag',
+]
+
+#: Name of the MCAP metadata record with the scenario.
+METADATA_NAME = 'flexarm'
+#: ``source`` of the metadata record of a bag of this module.
+SOURCE = 'flexarm-sim'
+#: Joint names of ``monitor/stamped`` (position = [epsilon, flag]), the monitor node's.
+MONITOR_STAMPED_NAMES = STAMPED_NAMES
+
+#: Topic (relative to the namespace unless absolute) -> (message class, QoS offered
+#: by each publisher, publishing nodes), as the nodes create their publishers.
+SIM_TOPICS = {
+    Topics.CLOCK: (Clock, (CLOCK_QOS,), ('plant',)),
+    Topics.SIM_STATE: (JointState, (SENSOR_QOS,), ('plant',)),
+    Topics.ENCODERS: (JointState, (SENSOR_QOS,), ('plant',)),
+    Topics.TIP_DEFLECTION: (Float64, (SENSOR_QOS,), ('plant',)),
+    Topics.TIP_DEFLECTION_STAMPED: (JointState, (SENSOR_QOS,), ('plant',)),
+    Topics.ESTIMATED_ENCODERS: (JointState, (SENSOR_QOS,), ('observer',)),
+    Topics.ESTIMATED_STATE: (JointState, (SENSOR_QOS,), ('observer',)),
+    Topics.TORQUE_COMMAND: (JointState, (COMMAND_QOS,), ('controller',)),
+    Topics.REFERENCE: (JointState, (COMMAND_QOS,), ('controller',)),
+    Topics.EPSILON: (Float64, (COMMAND_QOS,), ('monitor',)),
+    Topics.FLAG: (UInt8, (COMMAND_QOS,), ('monitor',)),
+    Topics.MONITOR_STAMPED: (JointState, (COMMAND_QOS,), ('monitor',)),
+    Topics.APPLIED_TORQUE: (JointState, (COMMAND_QOS,), ('plant',)),
+    # the plant publishes the initial events (the injector, events fired live)
+    Topics.EVENTS: (String, (EVENTS_QOS,), ('plant',)),
+    # every node has a diagnostics publisher; these four publish in an offline run
+    Topics.DIAGNOSTICS: (DiagnosticArray, (DIAGNOSTICS_QOS,) * 4,
+                         ('plant', 'observer', 'controller', 'monitor')),
+}
+
+#: Component of each node's status name (``'<ns>/<node>: <component>'``).
+_COMPONENTS = {'plant': 'plant', 'observer': 'observer', 'controller': 'controller',
+               'monitor': 'anomaly monitor', 'injector': 'injector'}
+_NAME = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
+_NS_PER_S = 1_000_000_000
+
+
+def normalize_namespace(namespace):
+    """
+    Return ``namespace`` as an absolute ROS namespace without a trailing slash.
+
+    Parameters
+    ----------
+    namespace : str
+        ``'flexarm'``, ``'/flexarm'``, ``'/a/b/'``; ``''`` or ``'/'`` is the root.
+
+    Returns
+    -------
+    str
+        ``'/flexarm'``, ``'/a/b'``; ``''`` for the root.
+
+    Raises
+    ------
+    ValueError
+        If a part is not a valid ROS name.
+
+    """
+    if not isinstance(namespace, str):
+        raise ValueError(f'namespace: expected a string, got {namespace!r}')
+    text = namespace.strip().strip('/')
+    parts = text.split('/') if text else []
+    for part in parts:
+        if not _NAME.match(part):
+            raise ValueError(f'namespace: {namespace!r} is not a valid ROS namespace '
+                             f'(part {part!r})')
+    return ''.join('/' + p for p in parts)
+
+
+def _full(topic, ns):
+    return topic if topic.startswith('/') else f'{ns}/{topic}'
+
+
+def sim_topics(namespace=NAMESPACE):
+    """
+    Topics of an offline recording with their types and offered QoS.
+
+    Parameters
+    ----------
+    namespace : str
+        Namespace of the arm.
+
+    Returns
+    -------
+    dict
+        Full topic name -> ``(type name, list of QoSProfile)``.
+
+    """
+    ns = normalize_namespace(namespace)
+    return {_full(topic, ns): (type_name_of(cls), list(qos))
+            for topic, (cls, qos, _) in SIM_TOPICS.items()}
+
+
+def status_name(namespace, node):
+    """Name of a node's diagnostic status: ``'<ns>/<node>: <component>'``."""
+    return f'{normalize_namespace(namespace)}/{node}: {_COMPONENTS[node]}'
+
+
+def _status(namespace, node, level, message, values, stamp):
+    """Build the ``DiagnosticArray`` that ``FlexarmNode.publish_status`` publishes."""
+    ns = normalize_namespace(namespace)
+    status = DiagnosticStatus(level=level, name=status_name(ns, node), message=message,
+                              hardware_id=ns.strip('/') or NAMESPACE)
+    status.values = [KeyValue(key=str(k), value=_kv(v)) for k, v in values.items()]
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp
+    msg.status = [status]
+    return msg
+
+
+def _plant_values(k, dt, throughput):
+    """Return the plant's ``_status_values`` of a lockstep run without timeouts at step k."""
+    return {
+        'clock_mode': 'lockstep',
+        'k': k,
+        't': k * dt,
+        'step_timeouts': 0,
+        'rejected_commands': 0,
+        'stale_commands': 0,
+        'commands_on_time': 0,
+        'commands_missed': 0,
+        'command_timeout_active': False,
+        'sim_seconds_per_wall_second': throughput,
+    }
+
+
+def _check_series(series, n=None):
+    needed = ('x', 'xhat', 'y', 'u', 'u_motor', 'u_ext', 'ref', 'epsilon', 'flag',
+              'lambda_min', 'dls')
+    missing = [key for key in needed if key not in series]
+    if missing:
+        raise ValueError(f"series: missing {', '.join(missing)} (expected the dict of "
+                         f'Simulation.run)')
+    n = len(series['flag']) if n is None else n
+    for key in needed:
+        if len(series[key]) != n:
+            raise ValueError(f'series: {key} has {len(series[key])} samples, flag has {n}')
+    return n
+
+
+def scheduled_events(scenario):
+    """Return the ``sim/events`` payloads (dicts) of a scenario's events (a schedule at 0)."""
+    return [dict(ev.to_dict(), source='scenario', action='schedule', time=0.0)
+            for ev in scenario.events]
+
+
+def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None):
+    """
+    Yield the messages of the node graph for an offline run, in time order.
+
+    Parameters
+    ----------
+    scenario : flexarm_ros.core.scenario.Scenario
+        The run's scenario (dt, model, settings, events).
+    series : dict of numpy.ndarray
+        The run's series (:data:`~flexarm_ros.core.simulator.SERIES`), possibly
+        shorter than the scenario when the run diverged.
+    namespace : str
+        Namespace of the arm's topics.
+    wall_time : float, optional
+        Wall time of the offline run [s], for the plant's
+        ``sim_seconds_per_wall_second``; NaN when not given.
+
+    Yields
+    ------
+    topic : str
+        Full topic name.
+    msg : object
+        The ROS message.
+    log_time_ns : int
+        Sim time of the sample [ns].
+
+    Raises
+    ------
+    ValueError
+        On a bad namespace or a series without the simulator's keys.
+
+    """
+    ns = normalize_namespace(namespace)
+    n = _check_series(series)
+    dt = float(scenario.dt)
+    p = scenario.model
+    topic = {name: _full(name, ns) for name in SIM_TOPICS}
+    throughput = float('nan')
+    if wall_time is not None and wall_time > 0.0:
+        throughput = n * dt / float(wall_time)
+    x = np.asarray(series['x'], dtype=float)
+    xhat = np.asarray(series['xhat'], dtype=float)
+    y = np.asarray(series['y'], dtype=float)
+    u = np.asarray(series['u'], dtype=float)
+    applied = np.asarray(series['u_motor'], dtype=float) + np.asarray(series['u_ext'], float)
+    ref = np.asarray(series['ref'], dtype=float)
+    eps = np.asarray(series['epsilon'], dtype=float)
+    flags = np.asarray(series['flag']).astype(int)
+    lam = np.asarray(series['lambda_min'], dtype=float)
+    dls = np.asarray(series['dls']).astype(bool)
+    ref_type = scenario.controller.reference.type
+    kp = [float(v) for v in scenario.controller.kp]
+    kd = [float(v) for v in scenario.controller.kd]
+    threshold = float(scenario.monitor.threshold)
+    dwell = float(scenario.monitor.dwell)
+    field = scenario.observer.field
+    js = joint_state
+
+    for event in scheduled_events(scenario):
+        yield topic[Topics.EVENTS], String(data=json.dumps(event)), 0
+
+    last_flag = None
+    for k in range(n):
+        ns_k = stamp_ns(k, dt)
+        stamp = stamp_from_ns(ns_k)
+        new_second = k == 0 or ns_k // _NS_PER_S != stamp_ns(k - 1, dt) // _NS_PER_S
+        # plant: the sample
+        yield topic[Topics.CLOCK], Clock(clock=stamp), ns_k
+        yield topic[Topics.SIM_STATE], js(stamp, STATE_NAMES, x[k, :4], x[k, 4:]), ns_k
+        yield topic[Topics.ENCODERS], js(stamp, JOINTS, y[k, :2]), ns_k
+        yield topic[Topics.TIP_DEFLECTION], Float64(data=float(y[k, 2])), ns_k
+        yield topic[Topics.TIP_DEFLECTION_STAMPED], js(stamp, (TIP_NAME,), y[k, 2:3]), ns_k
+        if new_second:
+            yield topic[Topics.DIAGNOSTICS], _status(
+                ns, 'plant', DiagnosticStatus.OK, 'running',
+                _plant_values(k, dt, throughput if k else 0.0), stamp), ns_k
+        # observer: the estimate of the sample (its step k-1 -> k done)
+        thc = clamped_angles(xhat[k], p)
+        yield topic[Topics.ESTIMATED_ENCODERS], js(stamp, JOINTS, thc[:2], thc[2:]), ns_k
+        yield (topic[Topics.ESTIMATED_STATE],
+               js(stamp, STATE_NAMES, xhat[k, :4], xhat[k, 4:]), ns_k)
+        if new_second:
+            yield topic[Topics.DIAGNOSTICS], _status(
+                ns, 'observer', DiagnosticStatus.OK, 'estimating', {
+                    'lambda_min': float(lam[k - 1]) if k else float('nan'),
+                    'dls_used': bool(dls[k - 1]) if k else False,
+                    'steps': k,
+                    'field': field,
+                    'samples_lost': 0,
+                    'held_input_steps': 0,
+                    'rejected_messages': 0,
+                    'stale_messages': 0,
+                    'failed_steps': 0,
+                    'off_grid_stamps': 0,
+                    'time_resets': 0,
+                }, stamp), ns_k
+        # controller
+        yield topic[Topics.TORQUE_COMMAND], js(stamp, JOINTS, effort=u[k]), ns_k
+        yield topic[Topics.REFERENCE], js(stamp, JOINTS, ref[k, :2], ref[k, 2:]), ns_k
+        if new_second:
+            yield topic[Topics.DIAGNOSTICS], _status(
+                ns, 'controller', DiagnosticStatus.OK, 'tracking', {
+                    'commands': k + 1,
+                    'rejected_estimates': 0,
+                    'reference_type': ref_type,
+                    'kp': kp,
+                    'kd': kd,
+                }, stamp), ns_k
+        # monitor
+        flag = int(flags[k])
+        yield topic[Topics.EPSILON], Float64(data=float(eps[k])), ns_k
+        yield topic[Topics.FLAG], UInt8(data=flag), ns_k
+        yield (topic[Topics.MONITOR_STAMPED],
+               js(stamp, MONITOR_STAMPED_NAMES, (eps[k], float(flag))), ns_k)
+        if flag != last_flag or new_second:
+            last_flag = flag
+            level, message = FLAG_STATUS[flag]
+            yield topic[Topics.DIAGNOSTICS], _status(
+                ns, 'monitor', level, message, {
+                    'flag': flag,
+                    'epsilon': float(eps[k]),
+                    'threshold': threshold,
+                    'dwell': dwell,
+                    'samples': k + 1,
+                    'resets': 0,
+                }, stamp), ns_k
+        # plant: the step k -> k+1 under u_k
+        yield topic[Topics.APPLIED_TORQUE], js(stamp, JOINTS, effort=applied[k]), ns_k
+    if n and n >= scenario.n_steps:
+        ns_k = stamp_ns(n - 1, dt)
+        yield topic[Topics.DIAGNOSTICS], _status(
+            ns, 'plant', DiagnosticStatus.OK, 'run complete',
+            _plant_values(n, dt, throughput), stamp_from_ns(ns_k)), ns_k
+
+
+def write_sim_bag(path, scenario, series, namespace=NAMESPACE, compression='zstd',
+                  chunk_size=DEFAULT_CHUNK_SIZE, overwrite=False, metadata=None,
+                  wall_time=None):
+    """
+    Write the node graph's messages of an offline run to an MCAP bag.
+
+    Parameters
+    ----------
+    path : str, os.PathLike or BagWriter
+        The ``.mcap`` file to create, or a :class:`~flexarm_ros.bag.BagWriter`
+        opened on it beforehand (so that a bad path fails before the run);
+        it is closed on return.
+    scenario : flexarm_ros.core.scenario.Scenario
+        The run's scenario.
+    series : dict of numpy.ndarray
+        The run's series (:meth:`Simulation.run`).
+    namespace : str
+        Namespace of the arm's topics.
+    compression : {'zstd', 'lz4', 'none'}
+        Chunk compression (ignored for an open writer).
+    chunk_size : int
+        Chunk size [bytes] (ignored for an open writer).
+    overwrite : bool
+        Replace an existing file (ignored for an open writer).
+    metadata : dict of str, optional
+        More entries of the ``flexarm`` metadata record (e.g. ``integrator``).
+    wall_time : float, optional
+        Wall time of the run [s] (see :func:`sim_messages`).
+
+    Returns
+    -------
+    str
+        The path written.
+
+    Raises
+    ------
+    BagError
+        If the file cannot be created or written.
+    ValueError
+        On a bad namespace or series.
+
+    """
+    ns = normalize_namespace(namespace)
+    _check_series(series)
+    if isinstance(path, BagWriter):
+        writer = path
+    else:
+        writer = BagWriter(os.fspath(path), compression=compression, chunk_size=chunk_size,
+                           overwrite=overwrite)
+    try:
+        record = {'scenario': yaml.safe_dump(scenario.to_dict(), sort_keys=False),
+                  'source': SOURCE, 'namespace': ns or '/'}
+        record.update({str(k): str(v) for k, v in (metadata or {}).items()})
+        writer.add_metadata(METADATA_NAME, record)
+        for topic, (type_name, qos) in sim_topics(ns).items():
+            writer.add_topic(topic, type_name, qos)
+        for topic, msg, log_ns in sim_messages(scenario, series, ns, wall_time):
+            writer.write_message(topic, msg, log_ns)
+    finally:
+        writer.close()
+    return writer.path

@@ -1,0 +1,332 @@
+"""
+``flexarm-analyze``: run the observer and the monitor again over a recording.
+
+Examples::
+
+    flexarm-analyze run.mcap
+    flexarm-analyze run.mcap -p observer.eta=0.1 -p monitor.threshold=0.02 --summary a.json
+    flexarm-analyze rosbag2_dir/ --scenario my_scenario.yaml --save rerun.npz
+
+The bag (a ``.mcap`` file or a rosbag2 directory, from ``flexarm-sim
+--record``, the node graph's ``recorder`` or ``ros2 bag record``) gives the
+measured outputs, the torque commands, the references, the true state when
+recorded (``sim/state``) and the events (``sim/events``). The observer and
+the monitor run over them (:mod:`flexarm_ros.core.analysis`) with the
+settings of the bag's scenario (its ``flexarm`` metadata record), else of
+``--scenario FILE``, else the defaults of ``config/flexarm.yaml``; ``-p``
+overrides them as in ``flexarm-sim`` (``observer.*``, ``monitor.*``,
+``controller.kp/kd``, ``observer_initial_state``, ``model.*``). Events come
+from ``sim/events`` when the bag has them, else from that scenario.
+
+stdout gets the summary of ``flexarm-sim`` (flag switches, detection delays,
+errors against ``sim/state``) and, when the bag has the monitor's output, a
+comparison of the recorded detector with the re-run. Exit status: 0 on
+success, 2 on a bad bag or bad arguments (``flexarm-analyze: error:
+<message>``), 1 when the estimate diverged (the partial summary and series
+are still written) or an output file could not be written.
+"""
+
+import argparse
+import os
+import sys
+
+import numpy as np
+
+from flexarm_ros.cli.sim import _check_outputs, run_settings, write_outputs
+from flexarm_ros.core.analysis import AnalysisSettings, rerun
+from flexarm_ros.core.metrics import flag_switches, format_summary, summarize
+from flexarm_ros.core.scenario import (
+    apply_overrides, load_scenario, scenario_from_dict, ScenarioError)
+
+__all__ = ['AnalysisInputError', 'PROG', 'analyze_recording', 'build_parser',
+           'compare_detectors', 'format_comparison', 'main', 'scenario_for']
+
+PROG = 'flexarm-analyze'
+
+
+class AnalysisInputError(ValueError):
+    """The recording cannot be analyzed as asked (missing topics, bad settings)."""
+
+
+def build_parser():
+    """Build the argument parser of ``flexarm-analyze``."""
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description='Run the observer and the anomaly monitor of the Flexarm again over a '
+                    'recording (MCAP file or rosbag2 directory) and summarize the flag, as '
+                    'flexarm-sim does for a simulated run.')
+    parser.add_argument('bag', help='a .mcap file or a rosbag2 directory')
+    parser.add_argument('-p', '--param', action='append', default=[], metavar='KEY=VALUE',
+                        help='override a setting of the scenario, e.g. observer.eta=0.1, '
+                             'monitor.threshold=0.02 (repeatable)')
+    parser.add_argument('--scenario', metavar='FILE',
+                        help="scenario file or bundled name whose settings replace the bag's")
+    parser.add_argument('--namespace', metavar='NS',
+                        help='namespace of the arm in the bag (default: the one with encoders)')
+    parser.add_argument('--summary', metavar='FILE', help='write the summary as JSON')
+    parser.add_argument('--save', metavar='FILE',
+                        help='write the time series (.npz compressed, or .csv with a header)')
+    parser.add_argument('--plot', metavar='DIR', help='write the figures (png and svg)')
+    parser.add_argument('--allow-truncated', action='store_true',
+                        help='read a bag cut off without its summary (e.g. after a crash) up '
+                             'to the cut')
+    parser.add_argument('--quiet', action='store_true', help='no notes on stderr')
+    return parser
+
+
+def scenario_for(recording, scenario_file=None, overrides=()):
+    """
+    Choose the scenario whose settings the re-run uses.
+
+    Parameters
+    ----------
+    recording : flexarm_ros.bag.series.RecordedRun
+        The bag read back.
+    scenario_file : str, optional
+        A scenario file or bundled name, used instead of the bag's scenario.
+    overrides : sequence of str
+        ``key=value`` items, as ``flexarm-sim -p``.
+
+    Returns
+    -------
+    Scenario
+        The file's, else the bag's (``flexarm`` metadata), else one built on
+        the defaults of the shared parameter file, named after the bag and as
+        long as the recording; with the overrides applied.
+
+    Raises
+    ------
+    ScenarioError
+        On a bad file or override.
+
+    """
+    if scenario_file is not None:
+        scenario = load_scenario(scenario_file)
+    elif recording.scenario is not None:
+        scenario = recording.scenario
+    else:
+        name = os.path.splitext(os.path.basename(os.path.normpath(recording.path)))[0]
+        steps = recording.k0 + recording.n
+        scenario = scenario_from_dict(
+            {'name': name or 'recording', 'duration': steps * recording.dt,
+             'dt': recording.dt, 'initial_state': [0.0] * 8},
+            source=f'{recording.path} (defaults of the shared parameter file)')
+    if overrides:
+        scenario = apply_overrides(scenario, overrides)
+    return scenario
+
+
+def compare_detectors(t, recorded_eps, recorded_flag, eps, flag):
+    """
+    Compare the recorded monitor output with the re-run's.
+
+    Parameters
+    ----------
+    t : numpy.ndarray, shape (n,)
+        Sample times [s].
+    recorded_eps, recorded_flag : numpy.ndarray, shape (n,)
+        From the bag (epsilon NaN where missing).
+    eps, flag : numpy.ndarray, shape (m,)
+        The re-run's, ``m <= n``.
+
+    Returns
+    -------
+    dict
+        ``samples`` compared, ``flag_switches_equal``, ``recorded_switches``,
+        ``rerun_switches``, ``flag_mismatches`` (samples), ``max_abs_epsilon_diff``
+        (None without a common finite sample).
+
+    """
+    m = min(len(eps), len(recorded_eps))
+    rec_sw = flag_switches(t[:m], recorded_flag[:m])
+    new_sw = flag_switches(t[:m], flag[:m])
+    both = np.isfinite(recorded_eps[:m]) & np.isfinite(eps[:m])
+    diff = float(np.max(np.abs(recorded_eps[:m][both] - eps[:m][both]))) if both.any() \
+        else None
+    return {'samples': int(m), 'flag_switches_equal': rec_sw == new_sw,
+            'recorded_switches': rec_sw, 'rerun_switches': new_sw,
+            'flag_mismatches': int(np.count_nonzero(recorded_flag[:m] != flag[:m])),
+            'max_abs_epsilon_diff': diff}
+
+
+def _switches_text(switches):
+    return ', '.join(f"{s['from']}->{s['to']} at {s['t']:.3f} s" for s in switches) or 'none'
+
+
+def format_comparison(comparison):
+    """Render :func:`compare_detectors` as one line."""
+    c = comparison
+    diff = c['max_abs_epsilon_diff']
+    eps_text = 'no common epsilon samples' if diff is None else f'max |d eps| = {diff:.3g} rad^2'
+    if c['flag_switches_equal']:
+        flags = f"flag switches equal ({len(c['rerun_switches'])})"
+    else:
+        flags = (f"flag switches differ (recorded: {_switches_text(c['recorded_switches'])}; "
+                 f"re-run: {_switches_text(c['rerun_switches'])})")
+    return (f"recorded detector vs re-run over {c['samples']} samples: {flags}, "
+            f"{c['flag_mismatches']} flag samples differ, {eps_text}")
+
+
+def analyze_recording(recording, scenario):
+    """
+    Re-run observer and monitor over a recording with a scenario's settings.
+
+    Parameters
+    ----------
+    recording : flexarm_ros.bag.series.RecordedRun
+        The bag read back (needs ``y``; ``u`` for the ``open_loop`` field,
+        ``ref`` for ``closed_loop``).
+    scenario : Scenario
+        Settings (observer, gains, monitor, initial estimate, model).
+
+    Returns
+    -------
+    series : dict of numpy.ndarray
+        The recorded series with ``xhat``, ``epsilon``, ``flag``,
+        ``lambda_min`` and ``dls`` of the re-run (cut at a divergence).
+    result : flexarm_ros.core.analysis.RerunResult
+    notes : list of str
+
+    Raises
+    ------
+    AnalysisInputError
+        When the recording lacks what the observer needs.
+
+    """
+    rec = recording
+    s = rec.series
+    n = rec.n
+    notes = []
+    ns = rec.namespace
+    if 'y' not in s or not np.isfinite(s['y'][:, :2]).any():
+        raise AnalysisInputError(f'{rec.path}: no encoder samples ({ns}/encoders): nothing to '
+                                 f'analyze')
+    if not np.isfinite(s['y'][:, 2]).any():
+        raise AnalysisInputError(f'{rec.path}: no tip samples ({ns}/tip_deflection/stamped or '
+                                 f'{ns}/tip_deflection): the observer needs them')
+    field = scenario.observer.field
+    needed = {'open_loop': ('u', 'torque_command'), 'closed_loop': ('ref', 'reference')}
+    key, topic = needed[field]
+    if key not in s:
+        raise AnalysisInputError(f'{rec.path}: no {ns}/{topic}: the {field} observer needs it '
+                                 f'(try -p observer.field='
+                                 f"{'closed_loop' if field == 'open_loop' else 'open_loop'})")
+    u = s['u'] if 'u' in s else np.zeros((n, 2))
+    ref = s['ref'] if 'ref' in s else np.zeros((n, 4))
+    settings = AnalysisSettings.from_scenario(scenario)
+    if scenario.dt != rec.dt:
+        notes.append(f"the scenario dt = {scenario.dt!r} s differs from the recording's "
+                     f"{rec.dt!r} s: the recording's is used")
+    if rec.k0 > 0:
+        if 'xhat' in s and np.all(np.isfinite(s['xhat'][0])):
+            settings.xhat0 = np.array(s['xhat'][0], dtype=float)
+            notes.append(f'the recording starts at t = {s["t"][0]:.3f} s: the re-run starts '
+                         f'from the recorded estimate there')
+        else:
+            notes.append(f'the recording starts at t = {s["t"][0]:.3f} s: the re-run starts '
+                         "from the scenario's initial estimate there")
+    result = rerun(s['y'], u, ref, rec.dt, settings, k0=rec.k0)
+    for what, count in result.held.items():
+        if count:
+            notes.append(f'{count} steps integrated with a held {what} (samples missing)')
+    m = result.steps
+    series = {key: np.asarray(val)[:m] for key, val in s.items()}
+    series.update(result.series())
+    order = ('t', 'x', 'xhat', 'y', 'u', 'u_motor', 'u_ext', 'ref', 'epsilon', 'flag',
+             'lambda_min', 'dls')
+    return {k: series[k] for k in order if k in series}, result, notes
+
+
+def _error(message):
+    sys.stderr.write(f'{PROG}: error: {message}\n')
+
+
+def main(argv=None):
+    """
+    Run ``flexarm-analyze``.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Arguments without the program name; defaults to ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        Exit status: 0 ok, 1 diverged or output failure, 2 bad input.
+
+    """
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else 2
+    problem = _check_outputs(args)
+    if problem:
+        _error(problem)
+        return 2
+
+    def note(text):
+        if not args.quiet:
+            sys.stderr.write(f'{PROG}: {text}\n')
+
+    try:
+        from flexarm_ros.bag import BagError, open_bag
+        from flexarm_ros.bag.series import series_from_bag
+    except ImportError as exc:  # rclpy or a message package missing
+        _error(f'reading bags needs the ROS 2 Python packages: {exc}')
+        return 2
+    try:
+        with open_bag(args.bag, allow_truncated=args.allow_truncated) as reader:
+            recording = series_from_bag(reader, args.namespace)
+        scenario = scenario_for(recording, args.scenario, args.param)
+        series, result, notes = analyze_recording(recording, scenario)
+    except (BagError, ScenarioError, AnalysisInputError) as exc:
+        _error(' '.join(str(exc).split()))
+        return 2
+    except ValueError as exc:  # a setting the observer or monitor refuses
+        _error(str(exc))
+        return 2
+    for text in recording.notes + notes:
+        note(text)
+
+    events = recording.events if recording.events_source == 'sim/events' \
+        else list(scenario.events)
+    settings = run_settings(scenario, recording.metadata.get('integrator'), args.param)
+    summary = summarize(series, events, recording.dt, scenario.name, settings)
+    status, failure = 'ok', None
+    if result.diverged:
+        status = 'diverged'
+        failure = (f'the estimate became non-finite after t = {series["t"][-1]:.3f} s '
+                   f'(observer {scenario.observer.field}, eta={scenario.observer.eta}, '
+                   f'sigma={scenario.observer.sigma})')
+    summary['status'] = status
+    summary['error'] = failure
+    summary['recording'] = {
+        'path': os.path.abspath(recording.path), 'namespace': recording.namespace or '/',
+        'source': recording.metadata.get('source'), 'samples': recording.n,
+        'first_sample': recording.k0, 'dt': recording.dt,
+        'events_from': recording.events_source if recording.events_source == 'sim/events'
+        else 'scenario', 'notes': recording.notes + notes}
+    lines = [format_summary(summary)]
+    rs = recording.series
+    if 'epsilon' in rs and 'flag' in rs:
+        comparison = compare_detectors(rs['t'], rs['epsilon'], rs['flag'],
+                                       series['epsilon'], series['flag'])
+        summary['recorded_detector'] = comparison
+        lines.append(format_comparison(comparison))
+    sys.stdout.write('\n'.join(lines) + '\n')
+    sys.stdout.flush()
+    try:
+        write_outputs(args, summary, series, scenario, events, note)
+    except OSError as exc:
+        _error(f'cannot write output: {exc}')
+        return 1
+    if failure is not None:
+        _error(failure)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
