@@ -30,59 +30,86 @@ class _Unsupported(Exception):
     """A field type whose size is not computed here (e.g. ``wstring``)."""
 
 
+# A plan is a tuple of (attribute, kind, argument) per field of a message class,
+# compiled once per class: the field type strings are parsed only once.
+_PRIM, _STR, _SEQ_PRIM, _SEQ_STR, _SEQ_MSG, _ARR_PRIM, _ARR_STR, _ARR_MSG, _MSG = range(9)
+_PLANS = {}
+
+
+def _is_string(base):
+    return base == 'string' or base.startswith('string<')
+
+
+def _element_kind(base, prim, string, msg):
+    if base in _PRIMITIVE:
+        return prim, _PRIMITIVE[base]
+    if _is_string(base):
+        return string, None
+    if base.startswith('wstring'):
+        raise _Unsupported(base)
+    return msg, None  # a nested message: its plan is compiled from the value's class
+
+
+def _plan(cls):
+    plan = _PLANS.get(cls)
+    if plan is None:
+        ops = []
+        for name, field_type in cls.get_fields_and_field_types().items():
+            if field_type.startswith('sequence<'):
+                base = field_type[len('sequence<'):-1].split(',')[0].strip()
+                kind, arg = _element_kind(base, _SEQ_PRIM, _SEQ_STR, _SEQ_MSG)
+            elif field_type.endswith(']'):
+                base = field_type[:field_type.index('[')]
+                kind, arg = _element_kind(base, _ARR_PRIM, _ARR_STR, _ARR_MSG)
+            else:
+                kind, arg = _element_kind(field_type, _PRIM, _STR, _MSG)
+            ops.append((name, kind, arg))
+        plan = _PLANS[cls] = tuple(ops)
+    return plan
+
+
 def _align(offset, size):
     return (offset + size - 1) & ~(size - 1)
 
 
 def _string(offset, value):
-    offset = _align(offset, 4) + 4
-    data = value.encode('utf-8') if isinstance(value, str) else bytes(value)
-    return offset + len(data) + 1
-
-
-def _elements(offset, base, values):
-    """Size after the elements ``values`` of type ``base`` (no length prefix)."""
-    if base in _PRIMITIVE:
-        n = len(values)
-        if n:
-            size = _PRIMITIVE[base]
-            offset = _align(offset, size) + size * n
-        return offset
-    if base == 'string' or base.startswith('string<'):
-        for value in values:
-            offset = _string(offset, value)
-        return offset
-    if base.startswith('wstring'):
-        raise _Unsupported(base)
-    for value in values:
-        offset = _message(offset, value)
-    return offset
-
-
-def _field(offset, field_type, value):
-    if field_type.startswith('sequence<'):
-        base = field_type[len('sequence<'):-1].split(',')[0].strip()
-        offset = _align(offset, 4) + 4
-        return _elements(offset, base, value)
-    if field_type.endswith(']'):
-        base = field_type[:field_type.index('[')]
-        return _elements(offset, base, value)
-    if field_type in _PRIMITIVE:
-        size = _PRIMITIVE[field_type]
-        return _align(offset, size) + size
-    if field_type == 'string' or field_type.startswith('string<'):
-        return _string(offset, value)
-    if field_type.startswith('wstring'):
-        raise _Unsupported(field_type)
-    return _message(offset, value)
+    offset = ((offset + 3) & ~3) + 4
+    if isinstance(value, str):
+        if value.isascii():
+            return offset + len(value) + 1
+        value = value.encode('utf-8')
+    return offset + len(bytes(value)) + 1
 
 
 def _message(offset, msg):
-    fields = msg.get_fields_and_field_types()
-    if not fields:  # an empty message carries one uint8
+    plan = _plan(type(msg))
+    if not plan:  # an empty message carries one uint8
         return offset + 1
-    for name, field_type in fields.items():
-        offset = _field(offset, field_type, getattr(msg, name))
+    for name, kind, arg in plan:
+        value = getattr(msg, name)
+        if kind == _PRIM:
+            offset = ((offset + arg - 1) & ~(arg - 1)) + arg
+        elif kind == _SEQ_PRIM:
+            offset = ((offset + 3) & ~3) + 4
+            n = len(value)
+            if n:
+                offset = ((offset + arg - 1) & ~(arg - 1)) + arg * n
+        elif kind == _STR:
+            offset = _string(offset, value)
+        elif kind == _MSG:
+            offset = _message(offset, value)
+        else:
+            if kind in (_SEQ_STR, _SEQ_MSG):
+                offset = ((offset + 3) & ~3) + 4
+            if kind == _ARR_PRIM:
+                if len(value):
+                    offset = _align(offset, arg) + arg * len(value)
+            elif kind in (_SEQ_STR, _ARR_STR):
+                for item in value:
+                    offset = _string(offset, item)
+            else:
+                for item in value:
+                    offset = _message(offset, item)
     return offset
 
 
