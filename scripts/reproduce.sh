@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Reproduce the paper's experiments A, C and D offline: create a virtual
 # environment, install flexarm_ros into it, run the three bundled scenarios and
-# write each run's summary (JSON), time series (npz) and figures into runs/.
+# write each run's summary (JSON), time series (npz), recording (MCAP) and
+# figures into runs/, and the figures again from each recording.
 # Needs python3 (3.10 to 3.13, with venv) and access to PyPI.
 set -euo pipefail
 cd "$(dirname "${BASH_SOURCE[0]}")/.."
@@ -16,6 +17,7 @@ mkdir -p "$OUT"
 for scenario in nominal actuator_fault collisions; do
     echo "=== $scenario"
     "$VENV/bin/flexarm-sim" "$scenario" --summary "$OUT/$scenario.json" \
-        --save "$OUT/$scenario.npz" --plot "$OUT/$scenario"
+        --save "$OUT/$scenario.npz" --plot "$OUT/$scenario" --record "$OUT/$scenario.mcap"
+    "$VENV/bin/flexarm-plot" "$OUT/$scenario.mcap" --out "$OUT/$scenario-from-bag" --quiet
 done
-echo "summaries, series and figures are in $OUT/"
+echo "summaries, series, recordings and figures are in $OUT/"
