@@ -497,9 +497,12 @@ def test_cli_ctrl_c_shuts_the_graph_down(tmp_path):
     assert time.monotonic() - t0 < 30.0
     assert set(pids) >= {'plant', 'observer', 'controller', 'monitor', 'recorder'}
     wait_for(lambda: all(_gone(pid) for pid in pids.values()), 10.0, 'the nodes to exit')
-    # the recorder was stopped with the graph: a complete file, named in the summary
+    # the recorder was stopped with the graph: a complete file (it opens without
+    # allow_truncated), named in the summary. How many steps were taken before
+    # the SIGINT depends on the machine's load: at least /clock 0 is in.
     with open_bag(bag_path) as bag:
-        assert bag.topics['/intr/sim/state'].message_count > 0
+        assert '/intr/sim/state' in bag.topics
+        assert bag.topics['/clock'].message_count > 0
         assert f'recording: {bag_path} ({bag.message_count} messages' in out
 
 
