@@ -1,37 +1,56 @@
 """
 Benchmark of the node graph run by the orchestrator (``flexarm-run``).
 
-Prints, in one run:
+Prints, in one run (variants compared in one invocation run alternately,
+``--rounds`` times, so that a change of machine load hits them alike):
 
 * lockstep throughput (simulated seconds per wall second, as the plant
   reports it at ``run complete``) of the five-node graph as separate
-  processes and in one process on each executor of
-  :data:`flexarm_ros.orchestrator.EXECUTORS`, with the collector recording
-  every series as ``flexarm-run`` does;
+  processes on each node executor of
+  :data:`flexarm_ros.nodes.common.NODE_EXECUTORS` (chosen through
+  ``FLEXARM_EXECUTOR``), optionally the node processes of another checkout
+  (``--baseline DIR``, e.g. ``git archive HEAD | tar -x -C DIR``), and in one
+  process on each executor of :data:`flexarm_ros.orchestrator.EXECUTORS`,
+  with the collector recording every series as ``flexarm-run`` does; with
+  each, the CPU time per step of every process (from ``/proc``, counted over
+  the steps after the first tenth) -- where the time goes;
+* ``--experiments``: the same graph (events executor) with the nodes off sim
+  time (no ``/clock`` subscription per node, ``use_sim_time:=false``) and with
+  the collector off, to show what those cost;
 * realtime mode at sensor rates of 250, 500, 1000 and 2000 Hz (the plant's
-  ``dt``): the share of steps whose command missed its step, counted by the
-  plant (``commands_missed`` / (``commands_missed`` + ``commands_on_time``)),
-  the real-time factor the plant's timer achieved (a rate counts as kept only
-  with fewer than 1 % misses and at least 0.95 x real time: a plant whose timer
-  falls behind waits for the commands), and the sensor-to-command
-  latency (a probe node in its own context and thread subscribes to
-  ``encoders`` and ``torque_command``: wall receive time of the command of
-  step ``k`` minus that of the encoders of step ``k``; the plant does not
-  expose the latency itself). The realtime runs are separate processes with
-  the collector off (``/diagnostics`` only), so that it does not take CPU from
-  the loop.
+  ``dt``) on each node executor: the share of steps whose command missed its
+  step, counted by the plant (``commands_missed`` / (``commands_missed`` +
+  ``commands_on_time``)), the real-time factor the plant's timer achieved (a
+  rate counts as kept only with fewer than 1 % misses and at least 0.95 x
+  real time: a plant whose timer falls behind waits for the commands), the
+  sensor-to-command latency and the jitter of the plant's timer (a probe node
+  in its own context and thread subscribes to ``encoders`` and
+  ``torque_command``: wall receive time of the command of step ``k`` minus
+  that of the encoders of step ``k``, and the encoders' inter-arrival time
+  minus ``dt``; the plant does not expose them itself). The realtime runs
+  are separate processes with the collector off (``/diagnostics`` only), so
+  that it does not take CPU from the loop;
+* ``--micro``: the per-message costs behind those figures, in this process:
+  building a JointState versus refilling a kept one, publishing, taking
+  (deserializing into Python), one publish-take-callback round per
+  executor, and the lateness of a 1 kHz wall timer per executor versus a
+  thread sleeping to its deadlines.
 
 Usage::
 
     python bench/bench_graph.py [--seconds 3] [--realtime-seconds 5] [--json FILE]
-    python bench/bench_graph.py --skip-realtime
-    python bench/bench_graph.py --rates 500 1000
+    python bench/bench_graph.py --skip-realtime --rounds 2 --experiments
+    python bench/bench_graph.py --skip-lockstep --rates 500 1000 --node-executors events
+    python bench/bench_graph.py --micro --skip-lockstep --skip-realtime
+    python bench/bench_graph.py --baseline /tmp/flexarm-head   # A/B against another checkout
 
 The machine's load average is printed with the figures: on a shared 2-core
 machine they move with whatever else runs.
 """
 
 import argparse
+import array
+import contextlib
 import json
 import os
 import sys
@@ -39,56 +58,81 @@ import tempfile
 import threading
 import time
 
+from builtin_interfaces.msg import Time
 import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64
 
 from flexarm_ros.core.scenario import apply_overrides, load_scenario
-from flexarm_ros.nodes.common import COMMAND_QOS, SENSOR_QOS, Topics
+from flexarm_ros.nodes.common import (
+    COMMAND_QOS, EXECUTOR_ENV, JOINTS, JointStateMessage, make_node_executor, NODE_EXECUTORS,
+    SENSOR_QOS, steady_clock, Topics)
 from flexarm_ros.orchestrator import (
     DEFAULT_EXECUTOR, EXECUTORS, GraphRun, normalize_namespace, ros_environment, RunOptions)
 
 RATES = (250, 500, 1000, 2000)
 #: A realtime run counts only if the plant's timer kept this share of real time.
 MIN_REAL_TIME_FACTOR = 0.95
-#: ``--node-on-events``: run a node module with ``rclpy.spin`` on an EventsExecutor.
-NODE_ON_EVENTS = '--node-on-events'
+#: Node processes whose CPU is reported.
+_NODES = ('plant', 'observer', 'controller', 'monitor', 'injector')
+_TICK = os.sysconf('SC_CLK_TCK')
 
 
-def _node_on_events(argv):
-    """
-    Run ``-m flexarm_ros.nodes.<name> ...`` with ``rclpy.spin`` replaced (an experiment).
-
-    The nodes' ``common.run`` spins with ``rclpy.spin`` (a
-    SingleThreadedExecutor); this measures what an EventsExecutor there would
-    give, without changing the nodes.
-    """
-    import runpy
-
-    from rclpy.experimental.events_executor import EventsExecutor
-
-    def spin(node, executor=None):
-        executor = EventsExecutor(context=node.context)
-        executor.add_node(node)
-        while node.context.ok():
-            executor.spin_once(timeout_sec=0.05)
-
-    rclpy.spin = spin
-    module = argv[argv.index('-m') + 1]
-    sys.argv = [module] + argv[argv.index('-m') + 2:]
-    runpy.run_module(module, run_name='__main__', alter_sys=True)
+def _cpu_seconds(pid):
+    """User + system CPU time of a process [s] (from ``/proc``), None if it is gone."""
+    try:
+        with open(f'/proc/{pid}/stat', encoding='ascii') as stream:
+            fields = stream.read().rsplit(')', 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / _TICK
 
 
-def _events_python(workdir):
-    """Write an executable that :class:`RunOptions` can use as the nodes' interpreter."""
-    path = os.path.join(workdir, 'python-nodes-on-events')
+def _cpu_snapshot(run):
+    """CPU seconds of every node process and of this process (the collector, in-process nodes)."""
+    out = {'orchestrator': sum(os.times()[:2])}
+    for name, proc in run.processes.items():
+        pid = proc.pid
+        if pid is not None:
+            out[name] = _cpu_seconds(pid)
+    return out
+
+
+@contextlib.contextmanager
+def _environ(values):
+    """Set environment variables for the block (node processes inherit them)."""
+    old = {key: os.environ.get(key) for key in values}
+    os.environ.update({k: v for k, v in values.items() if v is not None})
+    for key, value in values.items():
+        if value is None:
+            os.environ.pop(key, None)
+    try:
+        yield
+    finally:
+        for key, value in old.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+
+def _baseline_python(tree, workdir):
+    """Write an interpreter wrapper that imports ``flexarm_ros`` from ``tree`` first."""
+    tree = os.path.abspath(tree)
+    if not os.path.isfile(os.path.join(tree, 'flexarm_ros', 'nodes', 'plant.py')):
+        raise SystemExit(f'--baseline: {tree} has no flexarm_ros/nodes/plant.py')
+    path = os.path.join(workdir, 'python-baseline')
     with open(path, 'w', encoding='utf-8') as stream:
-        stream.write(f'#!/bin/sh\nexec {sys.executable} {os.path.abspath(__file__)} '
-                     f'{NODE_ON_EVENTS} "$@"\n')
+        # in the tree: ``python -m`` puts the working directory first on sys.path
+        stream.write(f'#!/bin/sh\ncd {tree} || exit 1\n'
+                     f'PYTHONPATH={tree}${{PYTHONPATH:+:$PYTHONPATH}} '
+                     f'exec {sys.executable} "$@"\n')
     os.chmod(path, 0o755)
     return path
 
@@ -117,6 +161,12 @@ class LatencyProbe(Node):
         common = sorted(set(self.encoders) & set(self.commands))
         return np.array([self.commands[k] - self.encoders[k] for k in common])
 
+    def jitter(self, dt):
+        """Inter-arrival time of consecutive encoder samples minus ``dt`` [s]."""
+        stamps = sorted(self.encoders)
+        pairs = [(a, b) for a, b in zip(stamps, stamps[1:]) if b - a == round(dt * 1e9)]
+        return np.array([self.encoders[b] - self.encoders[a] - dt for a, b in pairs])
+
 
 class ProbeThread:
     """A :class:`LatencyProbe` in a context and executor thread of its own."""
@@ -139,6 +189,7 @@ class ProbeThread:
             self.executor.spin_once(timeout_sec=0.05)
 
     def close(self):
+        """Stop the thread, destroy the node and shut the context down."""
         self._stop.set()
         self._thread.join(5.0)
         self.executor.shutdown(timeout_sec=2.0)
@@ -151,24 +202,44 @@ def _scenario(seconds, dt=1e-3):
                            [f'duration={seconds}', f'dt={dt}', 'events=[]'])
 
 
-def _run(scenario, opts, probe_ns=None):
-    """Run the graph once; returns (graph facts, plant status, latencies or None, error)."""
+def _run(scenario, opts, env, probe_ns=None):
+    """
+    Run the graph once.
+
+    Returns (graph facts, plant status, latency probe or None, error, CPU per step).
+    The CPU per step [ms] of each process is counted from the step ``n // 10``
+    seen by the collector to the end (lockstep with the collector on only).
+    """
     probe = ProbeThread(probe_ns) if probe_ns else None
-    run = GraphRun(scenario, opts)
+    with _environ(env):
+        run = GraphRun(scenario, opts)
     error = None
+    cpu = {}
     try:
         run.start()
+        col = run.collector
+        first = None
+        if opts.collect and opts.clock_mode == 'lockstep':
+            k0 = max(1, int(scenario.n_steps) // 10)
+            if run.wait(lambda: col.last_k['x'] >= k0 or col.completions) == 'ok':
+                first = (col.last_k['x'], _cpu_snapshot(run))
         if run.wait() != 'ok':
             error = run.error
+        if first is not None and error is None:
+            steps = col.samples_done() - first[0]
+            last = _cpu_snapshot(run)
+            if steps > 0:
+                cpu = {name: round(1e3 * (last[name] - value) / steps, 3)
+                       for name, value in first[1].items()
+                       if value is not None and last.get(name) is not None}
     except Exception as exc:  # noqa: B902 - a failed configuration is reported, not fatal
         error = f'{type(exc).__name__}: {exc}'
     finally:
         run.stop()
-    latencies = probe.node.latencies() if probe else None
     if probe:
         probe.close()
     status = dict(run.collector.plant_status) if run.collector is not None else {}
-    return run.graph_facts(), status, latencies, error
+    return run.graph_facts(), status, probe.node if probe else None, error, cpu
 
 
 def _float(status, key):
@@ -178,74 +249,297 @@ def _float(status, key):
         return float('nan')
 
 
-def lockstep(seconds, executors, stream, events_nodes=True):
-    """Lockstep throughput of every configuration; returns rows."""
+def _cpu_text(cpu):
+    if not cpu:
+        return ''
+    total = sum(cpu.values())
+    parts = ' '.join(f'{name} {value:.2f}' for name, value in cpu.items()
+                     if name in _NODES or name == 'orchestrator')
+    return f'   CPU ms/step: total {total:.2f} ({parts})'
+
+
+def lockstep_variants(node_executors, executors, baseline=None, experiments=False):
+    """
+    List the lockstep configurations: ``(label, mode, executor, env, python, options)``.
+
+    Parameters
+    ----------
+    node_executors : sequence of str
+        Keys of :data:`NODE_EXECUTORS` for the node processes.
+    executors : sequence of str
+        Keys of :data:`EXECUTORS` for the in-process graph.
+    baseline : str, optional
+        Interpreter wrapper running the node processes of another checkout.
+    experiments : bool
+        Add the sim-time-off and collector-off runs (events executor).
+
+    """
+    out = []
+    if baseline:
+        out.append(('processes, baseline nodes', 'processes', DEFAULT_EXECUTOR, {}, baseline,
+                    {}))
+    for name in node_executors:
+        out.append((f'processes, nodes on {name}', 'processes', DEFAULT_EXECUTOR,
+                    {EXECUTOR_ENV: name}, None, {}))
+    if experiments:
+        name = 'events' if 'events' in node_executors else node_executors[-1]
+        wall = {node: {'use_sim_time': False}
+                for node in ('plant', 'observer', 'controller', 'monitor', 'injector')}
+        out.append((f'processes, {name}, nodes off sim time', 'processes', DEFAULT_EXECUTOR,
+                    {EXECUTOR_ENV: name}, None, {'node_params': wall}))
+        out.append((f'processes, {name}, collector off', 'processes', DEFAULT_EXECUTOR,
+                    {EXECUTOR_ENV: name}, None, {'collect': False}))
+    for name in executors:
+        out.append((f'one process, {name}', 'in-process', name, {}, None, {}))
+    return out
+
+
+def lockstep(seconds, variants, rounds, stream):
+    """Lockstep throughput and CPU per step of every variant, ``rounds`` times; returns rows."""
     rows = []
-    configs = [('processes', DEFAULT_EXECUTOR, None)]
-    if 'events' in EXECUTORS and events_nodes:
-        configs.append(('processes', DEFAULT_EXECUTOR, 'events'))
-    configs += [('in-process', ex, None) for ex in executors]
-    tmp = tempfile.mkdtemp(prefix='bench-graph-')
-    for mode, executor, nodes in configs:
-        sc = _scenario(seconds)
-        ns = f'bench_{mode.replace("-", "_")}_{executor}' + (f'_{nodes}' if nodes else '')
-        python = _events_python(tmp) if nodes else None
-        opts = RunOptions(mode=mode, executor=executor, namespace=ns, output=None,
-                          python=python)
-        load = os.getloadavg()[0]
-        facts, status, _, error = _run(sc, opts)
-        row = {'mode': mode, 'executor': executor, 'node_executor': nodes or 'rclpy.spin',
-               'sim_seconds': seconds,
-               'sim_s_per_wall_s': _float(status, 'sim_seconds_per_wall_second'),
-               'step_timeouts': facts.get('step_timeouts'),
-               'missing_samples': facts.get('missing_samples', {}),
-               'wall_time': facts.get('wall_time'), 'load_before': round(load, 2),
-               'error': error}
-        rows.append(row)
-        where = 'separate processes' if mode == 'processes' else 'one process'
-        if nodes:
-            where += ', nodes on ' + nodes
-        stream.write(f"  {where:<34} {executor:<7} {row['sim_s_per_wall_s']:8.3f} x   "
-                     f"timeouts {row['step_timeouts']}   wall {row['wall_time']} s   "
-                     f'load {load:.1f}' + (f'   ERROR {error}' if error else '') + '\n')
-        stream.flush()
+    for rnd in range(rounds):
+        for i, (label, mode, executor, env, python, extra) in enumerate(variants):
+            sc = _scenario(seconds)
+            ns = f'bench_ls_{rnd}_{i}'
+            opts = RunOptions(mode=mode, executor=executor, namespace=ns, output=None,
+                              python=python, **extra)
+            load = os.getloadavg()[0]
+            facts, status, _, error, cpu = _run(sc, opts, env)
+            row = {'variant': label, 'round': rnd, 'mode': mode, 'executor': executor,
+                   'node_executor': env.get(EXECUTOR_ENV, 'baseline' if python else None),
+                   'sim_seconds': seconds,
+                   'sim_s_per_wall_s': _float(status, 'sim_seconds_per_wall_second'),
+                   'step_timeouts': facts.get('step_timeouts'),
+                   'missing_samples': facts.get('missing_samples', {}),
+                   'wall_time': facts.get('wall_time'), 'load_before': round(load, 2),
+                   'cpu_ms_per_step': cpu, 'error': error}
+            rows.append(row)
+            stream.write(f"  {label:<40} {row['sim_s_per_wall_s']:7.3f} x   "
+                         f"timeouts {row['step_timeouts']}   load {load:.1f}"
+                         + _cpu_text(cpu) + (f'   ERROR {error}' if error else '') + '\n')
+            stream.flush()
     return rows
 
 
-def realtime(seconds, rates, stream, nodes=None):
-    """Realtime miss share, achieved rate and latency per sensor rate; returns rows."""
+def _summary(rows, key, group='variant'):
+    """Median of ``key`` per group, in first-seen order."""
+    out = {}
+    for row in rows:
+        value = row.get(key)
+        if value is not None and not row.get('error') and np.isfinite(value):
+            out.setdefault(row[group], []).append(value)
+    return {name: float(np.median(values)) for name, values in out.items()}
+
+
+def realtime(seconds, rates, variants, rounds, stream):
+    """Realtime miss share, achieved rate, latency and timer jitter per rate; returns rows."""
     rows = []
     for rate in rates:
         dt = 1.0 / rate
-        sc = _scenario(seconds, dt)
-        ns = f'bench_rt_{rate}'
-        python = _events_python(tempfile.mkdtemp(prefix='bench-graph-')) if nodes else None
-        opts = RunOptions(mode='processes', clock_mode='realtime', namespace=ns + (nodes or ''),
-                          collect=False, output=None, python=python)
-        load = os.getloadavg()[0]
-        facts, status, lat, error = _run(sc, opts, normalize_namespace(opts.namespace))
-        missed = facts.get('commands_missed')
-        ontime = facts.get('commands_on_time')
-        total = (missed or 0) + (ontime or 0)
-        share = 100.0 * missed / total if total else float('nan')
-        row = {'rate_hz': rate, 'node_executor': nodes or 'rclpy.spin', 'steps': total,
-               'missed': missed, 'missed_percent': share,
-               'real_time_factor': _float(status, 'sim_seconds_per_wall_second'),
-               'latency_samples': int(lat.size) if lat is not None else 0,
-               'load_before': round(load, 2), 'error': error}
-        if lat is not None and lat.size:
-            row['latency_p50_ms'] = float(np.percentile(lat, 50) * 1e3)
-            row['latency_p99_ms'] = float(np.percentile(lat, 99) * 1e3)
-        rows.append(row)
-        p50 = row.get('latency_p50_ms', float('nan'))
-        p99 = row.get('latency_p99_ms', float('nan'))
-        label = 'nodes on ' + (nodes or 'rclpy.spin')
-        stream.write(f'  {label:<20} {rate:5d} Hz   missed {share:6.2f} % of {total:6d} steps   '
-                     f"plant at {row['real_time_factor']:.3f} x real time   "
-                     f'latency p50 {p50:7.3f} ms  p99 {p99:8.3f} ms   load {load:.1f}'
-                     + (f'   ERROR {error}' if error else '') + '\n')
-        stream.flush()
+        for rnd in range(rounds):
+            for i, (label, env, python) in enumerate(variants):
+                sc = _scenario(seconds, dt)
+                ns = f'bench_rt_{rate}_{rnd}_{i}'
+                opts = RunOptions(mode='processes', clock_mode='realtime', namespace=ns,
+                                  collect=False, output=None, python=python)
+                load = os.getloadavg()[0]
+                facts, status, probe, error, _ = _run(sc, opts, env,
+                                                      normalize_namespace(opts.namespace))
+                missed = facts.get('commands_missed')
+                ontime = facts.get('commands_on_time')
+                total = (missed or 0) + (ontime or 0)
+                share = 100.0 * missed / total if total else float('nan')
+                lat = probe.latencies() if probe is not None else np.array([])
+                jit = probe.jitter(dt) if probe is not None else np.array([])
+                row = {'rate_hz': rate, 'variant': label, 'round': rnd, 'steps': total,
+                       'missed': missed, 'missed_percent': share,
+                       'real_time_factor': _float(status, 'sim_seconds_per_wall_second'),
+                       'latency_samples': int(lat.size), 'load_before': round(load, 2),
+                       'error': error}
+                if lat.size:
+                    row['latency_p50_ms'] = float(np.percentile(lat, 50) * 1e3)
+                    row['latency_p99_ms'] = float(np.percentile(lat, 99) * 1e3)
+                if jit.size:
+                    row['period_jitter_p50_ms'] = float(np.percentile(np.abs(jit), 50) * 1e3)
+                    row['period_jitter_p99_ms'] = float(np.percentile(np.abs(jit), 99) * 1e3)
+                rows.append(row)
+                nan = float('nan')
+                stream.write(
+                    f'  {label:<18} {rate:5d} Hz   missed {share:6.2f} % of {total:6d} steps   '
+                    f"plant {row['real_time_factor']:.3f} x real time   latency p50 "
+                    f"{row.get('latency_p50_ms', nan):6.3f} p99 "
+                    f"{row.get('latency_p99_ms', nan):7.3f} ms   period jitter p50 "
+                    f"{row.get('period_jitter_p50_ms', nan):6.3f} p99 "
+                    f"{row.get('period_jitter_p99_ms', nan):6.3f} ms   load {load:.1f}"
+                    + (f'   ERROR {error}' if error else '') + '\n')
+                stream.flush()
     return rows
+
+
+# ----------------------------------------------------------------------------
+# Per-message costs.
+
+def _per_call(func, n):
+    """CPU time of this thread per call of ``func(i)`` [us], after a short warm-up."""
+    for i in range(min(200, n)):
+        func(i)
+    start = time.thread_time()
+    for i in range(n):
+        func(i)
+    return (time.thread_time() - start) / n * 1e6
+
+
+def _round_trip(node, executor, msg_type, msg, n):
+    """CPU [us] per publish + take + callback of one message, through ``executor``."""
+    got = [0]
+    qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                     reliability=ReliabilityPolicy.RELIABLE)
+    topic = f'bench_round_trip_{id(executor)}'
+    pub = node.create_publisher(msg_type, topic, qos)
+    sub = node.create_subscription(msg_type, topic, lambda m: got.__setitem__(0, got[0] + 1),
+                                   qos)
+    try:
+        executor.add_node(node)
+        executor.spin_once(timeout_sec=0.1)
+        time.sleep(0.3)
+
+        def once(i):
+            target = got[0] + 1
+            pub.publish(msg)
+            while got[0] < target:
+                executor.spin_once(timeout_sec=0.5)
+        return _per_call(once, n)
+    finally:
+        executor.remove_node(node)
+        node.destroy_subscription(sub)
+        node.destroy_publisher(pub)
+
+
+def _timer_lateness(context, name, period, seconds):
+    """Lateness of a wall timer's calls behind their schedule [s] (rclpy timer on ``name``)."""
+    node = Node(f'bench_timer_{name}', context=context, start_parameter_services=False)
+    calls = []
+    node.create_timer(period, lambda: calls.append(time.monotonic()), clock=steady_clock())
+    executor, _ = make_node_executor(name, node, context)
+    end = time.monotonic() + seconds
+    try:
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.05)
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+    return _lateness(np.array(calls), period)
+
+
+def _thread_lateness(period, seconds):
+    """Lateness of a thread that sleeps to each deadline ``t0 + k period`` [s]."""
+    calls = []
+
+    def loop():
+        start = time.monotonic()
+        k = 0
+        while True:
+            k += 1
+            deadline = start + k * period
+            now = time.monotonic()
+            if now - start >= seconds:
+                return
+            if deadline > now:
+                time.sleep(deadline - now)
+            calls.append(time.monotonic())
+    thread = threading.Thread(target=loop)
+    thread.start()
+    thread.join()
+    return _lateness(np.array(calls), period)
+
+
+def _lateness(calls, period):
+    """Each call's distance from the nearest tick of the grid ``calls[0] + k period`` [s]."""
+    if calls.size < 2:
+        return np.array([])
+    rel = calls - calls[0]
+    return np.abs(rel - np.round(rel / period) * period)
+
+
+def micro(stream, n=3000, rate=1000.0, seconds=3.0):
+    """Per-message costs and wall-timer lateness in this process; returns a dict."""
+    context = Context()
+    kwargs = {'context': context, 'signal_handler_options': SignalHandlerOptions.NO}
+    if os.environ.get('ROS_DOMAIN_ID'):
+        kwargs['domain_id'] = int(os.environ['ROS_DOMAIN_ID'])
+    rclpy.init(**kwargs)
+    out = {}
+    try:
+        node = Node('bench_micro', context=context, start_parameter_services=False)
+        kept = JointStateMessage(JOINTS, position=2, velocity=2)
+        values = (0.1, 0.2)
+
+        def build(i):
+            msg = JointState()
+            msg.header.stamp = Time(sec=i, nanosec=i)
+            msg.name = list(JOINTS)
+            msg.position = array.array('d', [float(v) for v in values])
+            msg.velocity = array.array('d', [float(v) for v in values])
+            return msg
+        out['build_joint_state_us'] = _per_call(build, n)
+        out['refill_kept_joint_state_us'] = _per_call(
+            lambda i: kept.fill(i, values, values), n)
+        msg = kept.fill(1, values, values)
+        for label, qos in (('best_effort', SENSOR_QOS), ('reliable', COMMAND_QOS)):
+            pub = node.create_publisher(JointState, f'bench_nosub_{label}', qos)
+            out[f'publish_joint_state_no_subscriber_{label}_us'] = _per_call(
+                lambda i: pub.publish(msg), n)
+            node.destroy_publisher(pub)
+        for msg_type, sample in ((JointState, msg), (Float64, Float64(data=1.0))):
+            qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=n + 10,
+                             reliability=ReliabilityPolicy.RELIABLE)
+            topic = f'bench_take_{msg_type.__name__}'
+            pub = node.create_publisher(msg_type, topic, qos)
+            sub = node.create_subscription(msg_type, topic, lambda m: None, qos)
+            time.sleep(0.3)
+            for raw in (False, True):
+                for _ in range(n):
+                    pub.publish(sample)
+                time.sleep(0.2)
+                handle = sub.handle
+                taken = 0
+                start = time.thread_time()
+                while True:
+                    with handle:
+                        got = handle.take_message(msg_type, raw)
+                    if got is None:
+                        break
+                    taken += 1
+                cost = (time.thread_time() - start) / max(taken, 1) * 1e6
+                kind = 'raw' if raw else 'to_python'
+                out[f'take_{msg_type.__name__}_{kind}_us'] = cost
+            node.destroy_subscription(sub)
+            node.destroy_publisher(pub)
+        # (multi hands callbacks to a thread pool: spin_once returns before they ran)
+        executors = [name for name in NODE_EXECUTORS if name != 'multi']
+        for name in executors:
+            executor, _ = make_node_executor(name, None, context)
+            try:
+                out[f'round_trip_joint_state_{name}_us'] = _round_trip(
+                    node, executor, JointState, msg, max(300, n // 5))
+            finally:
+                executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        period = 1.0 / rate
+        lateness = {name: _timer_lateness(context, name, period, seconds)
+                    for name in executors}
+        lateness['thread'] = _thread_lateness(period, seconds)
+        for name, late in lateness.items():
+            if late.size:
+                out[f'timer_{name}_offset_p50_ms'] = float(np.percentile(late, 50) * 1e3)
+                out[f'timer_{name}_offset_p99_ms'] = float(np.percentile(late, 99) * 1e3)
+                out[f'timer_{name}_calls_per_s'] = late.size / seconds
+    finally:
+        rclpy.try_shutdown(context=context)
+    for key, value in out.items():
+        stream.write(f'  {key:<48} {value:10.2f}\n')
+    stream.flush()
+    return out
 
 
 def main(argv=None):
@@ -257,48 +551,79 @@ def main(argv=None):
                         help='simulated (= wall) seconds of each realtime run')
     parser.add_argument('--rates', type=int, nargs='+', default=list(RATES),
                         help='realtime sensor rates [Hz] (default: 250 500 1000 2000)')
-    parser.add_argument('--executors', nargs='+', default=list(EXECUTORS),
-                        help='in-process executors (default: all available)')
-    parser.add_argument('--no-events-nodes', action='store_true',
-                        help='skip the runs with the node processes on an EventsExecutor')
+    parser.add_argument('--executors', nargs='+', default=[e for e in EXECUTORS if e != 'multi'],
+                        help='in-process executors (default: all available but multi, which '
+                             'is 5x slower than single)')
+    parser.add_argument('--node-executors', nargs='+',
+                        default=[e for e in NODE_EXECUTORS if e != 'multi'],
+                        help='executors of the node processes (FLEXARM_EXECUTOR; default: '
+                             'all available but multi)')
+    parser.add_argument('--baseline', metavar='DIR',
+                        help='also run the node processes from this checkout of the package '
+                             '(a directory holding flexarm_ros/), e.g. an earlier commit')
+    parser.add_argument('--rounds', type=int, default=1,
+                        help='repeat the variants this many times, alternately')
+    parser.add_argument('--experiments', action='store_true',
+                        help='lockstep also with the nodes off sim time and the collector off')
+    parser.add_argument('--micro', action='store_true',
+                        help='also measure the per-message costs and timer lateness')
     parser.add_argument('--skip-lockstep', action='store_true')
     parser.add_argument('--skip-realtime', action='store_true')
     parser.add_argument('--json', metavar='FILE', help='also write the figures as JSON')
-    argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] == NODE_ON_EVENTS:
-        _node_on_events(argv[1:])
-        return 0
-    args = parser.parse_args(argv)
+    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
+    for name in args.node_executors:
+        if name not in NODE_EXECUTORS:
+            parser.error(f'--node-executors: {name!r} is not one of {", ".join(NODE_EXECUTORS)}')
+    for name in args.executors:
+        if name not in EXECUTORS:
+            parser.error(f'--executors: {name!r} is not one of {", ".join(EXECUTORS)}')
+    if args.rounds < 1:
+        parser.error('--rounds: expected at least 1')
     os.environ.update({k: v for k, v in ros_environment(None).items()
                        if k.startswith('ROS_')})
     if not os.environ.get('ROS_DOMAIN_ID'):
         os.environ['ROS_DOMAIN_ID'] = str(1 + os.getpid() % 101)
+    workdir = tempfile.mkdtemp(prefix='bench-graph-')
+    baseline = _baseline_python(args.baseline, workdir) if args.baseline else None
     out = sys.stdout
     out.write(f"bench_graph: {os.cpu_count()} CPUs, ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, "
               f'load average {os.getloadavg()[0]:.2f}; collector executor {DEFAULT_EXECUTOR}\n')
-    result = {'cpus': os.cpu_count(), 'default_executor': DEFAULT_EXECUTOR}
+    result = {'cpus': os.cpu_count(), 'default_executor': DEFAULT_EXECUTOR,
+              'load_average_start': os.getloadavg()}
+    if args.micro:
+        out.write('per-message costs in one process (CPU us per call) and 1 kHz wall timer '
+                  'lateness (ms):\n')
+        result['micro'] = micro(out)
     if not args.skip_lockstep:
         out.write(f'lockstep throughput ({args.seconds:g} s of actuator_fault without events, '
-                  f'dt = 1 ms, collector on), sim s per wall s:\n')
-        result['lockstep'] = lockstep(args.seconds, args.executors, out,
-                                      not args.no_events_nodes)
+                  f'dt = 1 ms, collector on unless said), sim s per wall s:\n')
+        variants = lockstep_variants(args.node_executors, args.executors, baseline,
+                                     args.experiments)
+        rows = lockstep(args.seconds, variants, args.rounds, out)
+        result['lockstep'] = rows
+        result['lockstep_median'] = _summary(rows, 'sim_s_per_wall_s')
+        if args.rounds > 1:
+            out.write('  median over rounds: ' + ', '.join(
+                f'{k} {v:.3f} x' for k, v in result['lockstep_median'].items()) + '\n')
     if not args.skip_realtime:
         out.write(f'realtime ({args.realtime_seconds:g} s per rate, separate processes, '
-                  f'collector off, latency = torque_command(k) - encoders(k) receive):\n')
-        variants = [None] + (['events'] if 'events' in EXECUTORS and not args.no_events_nodes
-                             else [])
-        result['realtime'] = []
-        for nodes in variants:
-            rows = realtime(args.realtime_seconds, args.rates, out, nodes)
-            result['realtime'] += rows
+                  f'collector off, latency = torque_command(k) - encoders(k) receive, '
+                  f'jitter = encoders inter-arrival - dt):\n')
+        variants = ([('baseline nodes', {}, baseline)] if baseline else []) + [
+            (f'nodes on {name}', {EXECUTOR_ENV: name}, None) for name in args.node_executors]
+        rows = realtime(args.realtime_seconds, args.rates, variants, args.rounds, out)
+        result['realtime'] = rows
+        for label, _, _ in variants:
             # a plant whose timer falls behind sees few late commands: it must keep real time
-            ok = [r['rate_hz'] for r in rows if r['missed_percent'] < 1.0 and not r['error']
+            ok = [r['rate_hz'] for r in rows if r['variant'] == label
+                  and r['missed_percent'] < 1.0 and not r['error']
                   and r['real_time_factor'] >= MIN_REAL_TIME_FACTOR]
             best = max(ok) if ok else None
-            result[f"highest_rate_under_1_percent_missed_{nodes or 'rclpy_spin'}"] = best
+            result[f'highest_rate_under_1_percent_missed ({label})'] = best
             out.write(f'highest rate with < 1 % missed commands and the plant at >= '
-                      f'{MIN_REAL_TIME_FACTOR} x real time (nodes on '
-                      f"{nodes or 'rclpy.spin'}): {best or 'none'} Hz\n")
+                      f"{MIN_REAL_TIME_FACTOR} x real time ({label}): {best or 'none'} Hz\n")
+    result['load_average_end'] = os.getloadavg()
+    out.write(f'load average at the end {os.getloadavg()[0]:.2f}\n')
     if args.json:
         with open(args.json, 'w', encoding='utf-8') as stream:
             json.dump(result, stream, indent=2, default=str)

@@ -52,8 +52,10 @@ COLLISIONS = ['duration=13', 'events[0].start=3', 'events[0].end=5',
 SHORT_FAULT = ['duration=1.5', 'events[0].start=1']
 TOL = 1e-9
 #: Share of the samples of a best-effort stream (sim/state, estimated_state, the
-#: sensors) the collector may lose on a loaded machine; the loop itself loses none.
-BEST_EFFORT_LOSS = 0.01
+#: sensors) the collector or the recorder may lose on a loaded machine (2.3 %
+#: seen at load 6-9 on 2 cores, none on a quiet one); the loop itself loses none
+#: (no step timeout), and the reliable streams must be complete.
+BEST_EFFORT_LOSS = 0.05
 
 
 def _scenario(name, overrides):

@@ -13,9 +13,13 @@ node.
 """
 
 import array
+import hashlib
+import inspect
 import json
 import math
 import os
+import sys
+import tempfile
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -25,12 +29,14 @@ from rcl_interfaces.msg import (
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import (
+    ExternalShutdownException, MultiThreadedExecutor, SingleThreadedExecutor)
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
+from rclpy.utilities import remove_ros_args
 from sensor_msgs.msg import JointState
 import yaml
 
@@ -43,11 +49,17 @@ from flexarm_ros.core.simulator import Simulation
 __all__ = [
     'CLOCK_QOS',
     'COMMAND_QOS',
+    'DDS_PROFILE_ENV',
+    'DDS_PROFILE_XML',
+    'DEFAULT_NODE_EXECUTOR',
     'DIAGNOSTICS_QOS',
     'EVENTS_QOS',
+    'EXECUTOR_ENV',
     'FlexarmNode',
     'JOINTS',
+    'JointStateMessage',
     'NAMESPACE',
+    'NODE_EXECUTORS',
     'NODE_NAMES',
     'ParamSpec',
     'SENSOR_QOS',
@@ -60,9 +72,11 @@ __all__ = [
     'index_from_ns',
     'joint_state',
     'joint_values',
+    'make_node_executor',
     'model_specs',
     'model_values',
     'monitor_specs',
+    'node_executor_name',
     'ns_from_stamp',
     'observer_specs',
     'parse_events',
@@ -70,11 +84,13 @@ __all__ = [
     'reference_parameters',
     'run',
     'scenario_parameters',
+    'spin_until_shutdown',
     'stamp_from_ns',
     'stamp_ns',
     'steady_clock',
     'time_from_ns',
     'time_from_stamp',
+    'use_dds_profile',
     'write_params_file',
 ]
 
@@ -90,6 +106,7 @@ STATE_NAMES = ('joint1', 'joint2', 'mode1', 'mode2')
 TIP_NAME = 'tip'
 
 NS_PER_S = 1_000_000_000
+_isfinite = math.isfinite
 
 
 class Topics:
@@ -131,6 +148,95 @@ DIAGNOSTICS_QOS = COMMAND_QOS
 EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+# ----------------------------------------------------------------------------
+# Fast DDS transport.
+
+#: Environment variable of :func:`use_dds_profile`: ``0`` turns the profile off,
+#: a path uses that Fast DDS XML file instead.
+DDS_PROFILE_ENV = 'FLEXARM_DDS_PROFILE'
+#: Fast DDS participant profile of the suite: the builtin transports (shared
+#: memory and UDPv4) with a larger shared-memory segment and port queue. With
+#: the defaults (512 kB, 512 descriptors) a process that falls behind the
+#: graph for some tens of milliseconds (the collector of ``flexarm-run`` on a
+#: loaded machine) overflows its port queue: Fast DDS drops best-effort
+#: samples for every reader of the writer and loses reliable ones that have
+#: left the writer's keep-last history (``bench/bench_graph.py`` notes).
+DDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor>
+      <transport_id>flexarm_shm</transport_id>
+      <type>SHM</type>
+      <segment_size>4194304</segment_size>
+      <port_queue_capacity>8192</port_queue_capacity>
+    </transport_descriptor>
+    <transport_descriptor>
+      <transport_id>flexarm_udp</transport_id>
+      <type>UDPv4</type>
+    </transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="flexarm" is_default_profile="true">
+    <rtps>
+      <userTransports>
+        <transport_id>flexarm_shm</transport_id>
+        <transport_id>flexarm_udp</transport_id>
+      </userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports>
+    </rtps>
+  </participant>
+</profiles>
+"""
+_PROFILE_VARS = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
+
+
+def use_dds_profile(environ=None):
+    """
+    Point Fast DDS at :data:`DDS_PROFILE_XML` unless told otherwise.
+
+    Sets ``FASTRTPS_DEFAULT_PROFILES_FILE`` in ``environ`` (before any rclpy
+    context exists, it applies to this process; child processes inherit it)
+    to a copy of :data:`DDS_PROFILE_XML` in the temporary directory. Nothing
+    changes when a profile file is already set, when ``RMW_IMPLEMENTATION``
+    names another middleware, or when :data:`DDS_PROFILE_ENV` is ``0``.
+
+    Parameters
+    ----------
+    environ : dict, optional
+        Default ``os.environ``.
+
+    Returns
+    -------
+    str or None
+        The profile file in use, None when none is set.
+
+    """
+    environ = os.environ if environ is None else environ
+    for var in _PROFILE_VARS:
+        if environ.get(var):
+            return environ[var]
+    choice = environ.get(DDS_PROFILE_ENV, '').strip()
+    if choice == '0' or environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') not in (
+            '', 'rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp'):
+        return None
+    if choice:
+        path = choice
+    else:
+        digest = hashlib.sha1(DDS_PROFILE_XML.encode()).hexdigest()[:12]
+        path = os.path.join(tempfile.gettempdir(), f'flexarm_fastdds_{digest}.xml')
+        if not os.path.isfile(path):
+            tmp = f'{path}.{os.getpid()}'
+            with open(tmp, 'w', encoding='utf-8') as stream:
+                stream.write(DDS_PROFILE_XML)
+            os.replace(tmp, path)
+    environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
+    return path
+
+
+# Every process that imports the suite (nodes, orchestrator, tests) gets the
+# profile before it creates its first participant.
+use_dds_profile()
 
 
 # ----------------------------------------------------------------------------
@@ -231,18 +337,80 @@ def joint_values(msg, field, names=JOINTS):
     """
     values = getattr(msg, field)
     count = len(names)
-    given = list(msg.name)
     if len(values) != count:
         raise ValueError(f'{field}: expected {count} values, got {len(values)}')
-    if not given:
-        out = np.array(values, dtype=float)
-    else:
+    given = msg.name
+    # the per-sample hot path: names in order (or none), checked without numpy
+    if given and tuple(given) != tuple(names):
+        given = list(given)
         if len(given) != count or sorted(given) != sorted(names):
             raise ValueError(f'name: expected {list(names)} (any order), got {given}')
-        out = np.array([values[given.index(name)] for name in names], dtype=float)
-    if not np.all(np.isfinite(out)):
-        raise ValueError(f'{field}: values must be finite, got {out.tolist()}')
-    return out
+        values = [values[given.index(name)] for name in names]
+    for value in values:
+        if not _isfinite(value):
+            raise ValueError(f'{field}: values must be finite, got '
+                             f'{np.array(values, dtype=float).tolist()}')
+    return np.array(values, dtype=float)
+
+
+class JointStateMessage:
+    """
+    One ``sensor_msgs/JointState`` kept by a publisher and refilled for every sample.
+
+    Building a message runs the generated Python constructors (JointState,
+    Header, Time: about 10 us per message); refilling the stamp and the
+    arrays of a kept one in place takes well under a microsecond. rclpy
+    serializes the message when it is published, so it can be refilled right
+    after.
+
+    Parameters
+    ----------
+    names : sequence of str
+        ``name``, fixed.
+    position, velocity, effort : int
+        Lengths of the arrays (0 leaves one empty).
+
+    """
+
+    __slots__ = ('msg', '_stamp', '_position', '_velocity', '_effort')
+
+    def __init__(self, names, position=0, velocity=0, effort=0):
+        msg = JointState()
+        msg.name = list(names)
+        msg.position = array.array('d', bytes(8 * position))
+        msg.velocity = array.array('d', bytes(8 * velocity))
+        msg.effort = array.array('d', bytes(8 * effort))
+        self.msg = msg
+        self._stamp = msg.header.stamp
+        self._position = msg.position
+        self._velocity = msg.velocity
+        self._effort = msg.effort
+
+    def fill(self, ns, position=(), velocity=(), effort=()):
+        """
+        Set the stamp and the values; return the message.
+
+        Parameters
+        ----------
+        ns : int
+            ``header.stamp`` in integer nanoseconds.
+        position, velocity, effort : sequence of float
+            The values, as many as the lengths given to the constructor (the
+            first ones are set; omitted arrays keep their values).
+
+        Returns
+        -------
+        sensor_msgs.msg.JointState
+
+        """
+        stamp = self._stamp
+        stamp.sec = ns // NS_PER_S
+        stamp.nanosec = ns % NS_PER_S
+        for out, values in ((self._position, position), (self._velocity, velocity),
+                            (self._effort, effort)):
+            for i, value in enumerate(values):
+                out[i] = value
+        return self.msg
 
 
 # ----------------------------------------------------------------------------
@@ -859,35 +1027,224 @@ def check_model(values):
     return model_params(model_values(values))
 
 
+# ----------------------------------------------------------------------------
+# Executors and the main loop of the node executables.
+
+#: Environment variable that picks the executor of :func:`run`: ``single``,
+#: ``multi`` or ``events``. The ``--executor NAME`` argument of a node
+#: executable (before ``--ros-args``) overrides it.
+EXECUTOR_ENV = 'FLEXARM_EXECUTOR'
+#: Longest wait of one ``spin_once`` in :func:`spin_until_shutdown` [s]: how
+#: late a shutdown from another thread is noticed (signals wake it at once).
+SPIN_PERIOD = 0.1
+
+
+def _node_executors():
+    table = {'single': SingleThreadedExecutor, 'multi': MultiThreadedExecutor}
+    try:
+        from rclpy.experimental.events_executor import EventsExecutor
+    except ImportError:  # rclpy before Jazzy
+        return table
+    table['events'] = EventsExecutor
+    return table
+
+
+#: Executors of :func:`run` by name: ``single`` (rclpy's default
+#: SingleThreadedExecutor), ``multi`` (MultiThreadedExecutor) and, when rclpy
+#: ships it, ``events`` (the experimental EventsExecutor). Each is called with
+#: ``context=``.
+NODE_EXECUTORS = _node_executors()
+#: The executor of :func:`run` when none is chosen: the events executor, by
+#: far the fastest in ``bench/bench_graph.py`` (its per-message overhead is a
+#: third of the SingleThreadedExecutor's).
+DEFAULT_NODE_EXECUTOR = 'events' if 'events' in NODE_EXECUTORS else 'single'
+
+
+def node_executor_name(argv=(), environ=None):
+    """
+    Name of the executor a node executable runs on.
+
+    Parameters
+    ----------
+    argv : sequence of str
+        Command-line arguments without the ROS ones: ``--executor NAME`` or
+        ``--executor=NAME`` chooses (the last one given wins); the others are
+        ignored.
+    environ : mapping, optional
+        Environment to read :data:`EXECUTOR_ENV` from when ``argv`` does not
+        choose; default ``os.environ``.
+
+    Returns
+    -------
+    str
+        A key of :data:`NODE_EXECUTORS`; :data:`DEFAULT_NODE_EXECUTOR` when
+        nothing chooses (or the variable is empty).
+
+    Raises
+    ------
+    ValueError
+        For a name that is not in :data:`NODE_EXECUTORS`, or ``--executor``
+        without a value.
+
+    """
+    environ = os.environ if environ is None else environ
+    name, where = None, None
+    argv = list(argv)
+    for i, arg in enumerate(argv):
+        if arg == '--executor':
+            if i + 1 >= len(argv):
+                raise ValueError(f'--executor: expected one of {", ".join(NODE_EXECUTORS)}')
+            name, where = argv[i + 1], '--executor'
+        elif arg.startswith('--executor='):
+            name, where = arg.split('=', 1)[1], '--executor'
+    if name is None:
+        name, where = environ.get(EXECUTOR_ENV, '').strip(), EXECUTOR_ENV
+        if not name:
+            return DEFAULT_NODE_EXECUTOR
+    if name not in NODE_EXECUTORS:
+        raise ValueError(f'{where}: expected one of {", ".join(NODE_EXECUTORS)}, '
+                         f'got {name!r}')
+    return name
+
+
+def _coroutine_callbacks(node):
+    """Names of the node's timer, service and subscription callbacks that are coroutines."""
+    out = []
+    for entity in list(node.timers) + list(node.services) + list(node.subscriptions):
+        callback = getattr(entity, 'callback', None)
+        if inspect.iscoroutinefunction(callback):
+            out.append(getattr(callback, '__name__', repr(callback)))
+    return out
+
+
+def make_node_executor(name, node=None, context=None):
+    """
+    Build the executor ``name`` of :data:`NODE_EXECUTORS`, with ``node`` added.
+
+    Parameters
+    ----------
+    name : str
+        A key of :data:`NODE_EXECUTORS`.
+    node : rclpy.node.Node, optional
+        Added to the executor. The events executor of rclpy 7 does not run
+        coroutine callbacks (it drops the coroutine): a node with such a
+        callback gets ``single`` instead, and a log line says so.
+    context : rclpy.context.Context, optional
+        Default the node's, else rclpy's default context.
+
+    Returns
+    -------
+    tuple
+        ``(executor, name)``: the executor and the name of its kind.
+
+    Raises
+    ------
+    ValueError
+        For a name not in :data:`NODE_EXECUTORS`.
+
+    """
+    if name not in NODE_EXECUTORS:
+        raise ValueError(f'executor: expected one of {", ".join(NODE_EXECUTORS)}, '
+                         f'got {name!r}')
+    if node is not None:
+        context = context or node.context
+        if name == 'events':
+            coroutines = _coroutine_callbacks(node)
+            if coroutines:
+                node.get_logger().info(
+                    f'events executor: {", ".join(coroutines)} are coroutines, which it does '
+                    f'not run; using the single-threaded executor')
+                name = 'single'
+    executor = NODE_EXECUTORS[name](context=context or rclpy.get_default_context())
+    if node is not None:
+        executor.add_node(node)
+    return executor, name
+
+
+def spin_until_shutdown(executor, context, stop=None, period=SPIN_PERIOD):
+    """
+    Spin ``executor`` until ``context`` is shut down (or ``stop`` is set).
+
+    ``spin_once`` in a loop rather than ``spin()``: the events executor's
+    ``spin()`` keeps a core busy while idle and does not return when the
+    context is shut down from elsewhere; ``spin_once`` sleeps until an event
+    or ``period``. SIGINT and SIGTERM shut the context down (rclpy's signal
+    handlers, or the events executor's own), which ends the loop.
+
+    Parameters
+    ----------
+    executor : rclpy.executors.Executor
+        Any executor of :data:`NODE_EXECUTORS`.
+    context : rclpy.context.Context
+        The context whose shutdown ends the loop.
+    stop : threading.Event, optional
+        Also ends the loop when set (from another thread).
+    period : float
+        Longest wait of one ``spin_once`` [s].
+
+    Raises
+    ------
+    rclpy.executors.ExternalShutdownException
+        When the executor notices the shutdown first (as ``rclpy.spin`` does).
+
+    """
+    spin_once = executor.spin_once
+    ok = context.ok
+    if stop is None:
+        while ok():
+            spin_once(timeout_sec=period)
+        return
+    is_set = stop.is_set
+    while ok() and not is_set():
+        spin_once(timeout_sec=period)
+
+
 def run(node_class, args=None):
     """
     Run one node until shutdown: the ``main()`` of every executable.
+
+    The node spins on the executor of :func:`node_executor_name` (default
+    :data:`DEFAULT_NODE_EXECUTOR`) until SIGINT, SIGTERM or another shutdown
+    of the context; then it is destroyed and rclpy shut down.
 
     Parameters
     ----------
     node_class : type
         A :class:`FlexarmNode` subclass, built without arguments.
     args : list of str, optional
-        Command-line arguments for ``rclpy.init``.
+        Command-line arguments (default ``sys.argv``): ``--executor NAME`` and
+        the ROS arguments (``--ros-args ...``) for ``rclpy.init``.
 
     Returns
     -------
     int
-        0, or 1 when the parameters were invalid (the reason is logged).
+        0; 1 when the parameters were invalid (the reason is logged); 2 for
+        an unknown executor (nothing is started).
 
     """
-    rclpy.init(args=args)
+    argv = list(sys.argv if args is None else args)
+    logger = get_logger(node_class.__name__)
+    try:
+        name = node_executor_name(remove_ros_args(argv))
+    except ValueError as exc:
+        logger.fatal(str(exc))
+        return 2
+    rclpy.init(args=argv)
     node = None
+    executor = None
     status = 0
     try:
         node = node_class()
-        rclpy.spin(node)
+        executor, _ = make_node_executor(name, node)
+        spin_until_shutdown(executor, node.context)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, ParameterException) as exc:
-        get_logger(node_class.__name__).fatal(f'invalid parameters: {exc}')
+        logger.fatal(f'invalid parameters: {exc}')
         status = 1
     finally:
+        if executor is not None:
+            executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()

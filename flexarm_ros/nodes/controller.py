@@ -13,8 +13,8 @@ from sensor_msgs.msg import JointState
 
 from flexarm_ros.core.controller import pd_law, PDController, Reference, REFERENCE_KINDS
 from flexarm_ros.nodes.common import (
-    COMMAND_QOS, controller_gain_specs, FlexarmNode, joint_state, joint_values, JOINTS,
-    ns_from_stamp, ParamSpec, reference_defaults, run, SENSOR_QOS, time_from_stamp, Topics)
+    COMMAND_QOS, controller_gain_specs, FlexarmNode, joint_values, JOINTS, JointStateMessage,
+    ns_from_stamp, ParamSpec, reference_defaults, run, SENSOR_QOS, time_from_ns, Topics)
 
 __all__ = ['ControllerNode', 'build_reference', 'main', 'reference_specs']
 
@@ -95,6 +95,9 @@ class ControllerNode(FlexarmNode):
             JointState, Topics.REFERENCE, COMMAND_QOS)
         self.create_subscription(JointState, Topics.ESTIMATED_ENCODERS,
                                  self.estimated_encoders_callback, SENSOR_QOS)
+        # messages kept and refilled for every sample (no constructors per step)
+        self._torque_msg = JointStateMessage(JOINTS, effort=2)
+        self._reference_msg = JointStateMessage(JOINTS, position=2, velocity=2)
         self.commands = 0
         self.rejected = 0
         self._last_second = -1
@@ -130,13 +133,14 @@ class ControllerNode(FlexarmNode):
                                       throttle_duration_sec=_WARN_THROTTLE)
             return
         stamp = msg.header.stamp
+        ns = ns_from_stamp(stamp)
         ctrl = self.controller
-        ref = ctrl.reference(time_from_stamp(stamp))
+        ref = ctrl.reference(time_from_ns(ns))
         u = pd_law(thc_hat, ref, ctrl.kp, ctrl.kd)
-        self.torque_publisher.publish(joint_state(stamp, JOINTS, effort=u))
-        self.reference_publisher.publish(joint_state(stamp, JOINTS, ref[:2], ref[2:]))
+        self.torque_publisher.publish(self._torque_msg.fill(ns, effort=u))
+        self.reference_publisher.publish(self._reference_msg.fill(ns, ref[:2], ref[2:]))
         self.commands += 1
-        second = ns_from_stamp(stamp) // 1_000_000_000
+        second = ns // 1_000_000_000
         if second != self._last_second:
             self._last_second = second
             self._report(stamp)

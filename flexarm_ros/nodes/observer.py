@@ -26,8 +26,9 @@ from flexarm_ros.core.observer import DriftObserver
 from flexarm_ros.core.scenario import MAX_DURATION
 from flexarm_ros.nodes.common import (
     check_model, COMMAND_QOS, controller_gain_specs, dt_spec, FlexarmNode, index_from_ns,
-    joint_state, joint_values, JOINTS, model_specs, ns_from_stamp, observer_specs, ParamSpec,
-    run, SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, steady_clock, TIP_NAME, Topics)
+    joint_values, JOINTS, JointStateMessage, model_specs, ns_from_stamp, observer_specs,
+    ParamSpec, run, SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, steady_clock, TIP_NAME,
+    Topics)
 
 __all__ = ['ObserverNode', 'STRUCTURAL', 'main']
 
@@ -70,6 +71,9 @@ class ObserverNode(FlexarmNode):
             JointState, Topics.ESTIMATED_ENCODERS, SENSOR_QOS)
         self.estimated_state_publisher = self.create_publisher(
             JointState, Topics.ESTIMATED_STATE, SENSOR_QOS)
+        # messages kept and refilled for every sample (no constructors per step)
+        self._estimated_encoders_msg = JointStateMessage(JOINTS, position=2, velocity=2)
+        self._estimated_state_msg = JointStateMessage(STATE_NAMES, position=4, velocity=4)
         self.create_subscription(JointState, Topics.ENCODERS, self.encoders_callback,
                                  SENSOR_QOS)
         self.create_subscription(JointState, Topics.TIP_DEFLECTION_STAMPED, self.tip_callback,
@@ -339,17 +343,17 @@ class ObserverNode(FlexarmNode):
 
     def _publish_estimate(self, ns):
         """Step 2: ``estimated_encoders`` then ``estimated_state``, stamped t_k."""
-        stamp = stamp_from_ns(ns)
-        xhat = self.observer.xhat
         thc = self.observer.clamped
-        self.estimated_encoders_publisher.publish(joint_state(stamp, JOINTS, thc[:2], thc[2:]))
-        self.estimated_state_publisher.publish(joint_state(stamp, STATE_NAMES, xhat[:4],
-                                                           xhat[4:]))
+        self.estimated_encoders_publisher.publish(
+            self._estimated_encoders_msg.fill(ns, thc[:2], thc[2:]))
+        xhat = self.observer.xhat
+        self.estimated_state_publisher.publish(
+            self._estimated_state_msg.fill(ns, xhat[:4], xhat[4:]))
         self._published = True
         second = ns // 1_000_000_000
         if second != self._last_second:
             self._last_second = second
-            self._report(stamp)
+            self._report(stamp_from_ns(ns))
 
     def _report(self, stamp):
         """Observer health on ``/diagnostics`` at 1 Hz of sim time."""

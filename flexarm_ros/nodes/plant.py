@@ -56,9 +56,9 @@ from flexarm_ros.core.plant import Plant
 from flexarm_ros.core.scenario import MAX_DURATION
 from flexarm_ros.core.sensors import PROFILES, SensorModel
 from flexarm_ros.nodes.common import (
-    check_model, CLOCK_QOS, COMMAND_QOS, dt_spec, EVENTS_QOS, FlexarmNode, joint_state,
-    joint_values, JOINTS, model_specs, ns_from_stamp, ParamSpec, parse_events, run, SENSOR_QOS,
-    stamp_from_ns, stamp_ns, STATE_NAMES, steady_clock, time_from_stamp, TIP_NAME, Topics)
+    check_model, CLOCK_QOS, COMMAND_QOS, dt_spec, EVENTS_QOS, FlexarmNode, joint_values, JOINTS,
+    JointStateMessage, model_specs, ns_from_stamp, ParamSpec, parse_events, run, SENSOR_QOS,
+    stamp_from_ns, stamp_ns, STATE_NAMES, steady_clock, time_from_ns, TIP_NAME, Topics)
 from flexarm_ros.nodes.injector import normalize_events
 
 __all__ = ['CLOCK_MODES', 'PlantNode', 'STRUCTURAL', 'main']
@@ -154,6 +154,13 @@ class PlantNode(FlexarmNode):
             JointState, Topics.APPLIED_TORQUE, COMMAND_QOS)
         self.command_subscription = self.create_subscription(
             JointState, Topics.TORQUE_COMMAND, self.torque_command_callback, COMMAND_QOS)
+        # messages kept and refilled for every sample (no constructors per step)
+        self._clock_msg = Clock()
+        self._state_msg = JointStateMessage(STATE_NAMES, position=4, velocity=4)
+        self._encoders_msg = JointStateMessage(JOINTS, position=2)
+        self._tip_msg = Float64()
+        self._tip_stamped_msg = JointStateMessage((TIP_NAME,), position=1)
+        self._applied_msg = JointStateMessage(JOINTS, effort=2)
 
         self.held = np.zeros(2)
         self.complete = False
@@ -428,49 +435,61 @@ class PlantNode(FlexarmNode):
     def _stamp_ns(self, k):
         return stamp_ns(k, self.plant.dt)
 
-    def _publish_sample(self):
-        """Step 1 of the loop: /clock, then ``sim/state`` and the sensors of sample k."""
+    def _publish_sample(self, applied=None):
+        """
+        Step 1 of the loop: ``sim/state`` and the sensors of sample k, then ``/clock``.
+
+        The observer's inputs go out first, as they are on the critical path of
+        the loop; ``/clock`` (which no node of the loop reads) and the applied
+        torque of the step just taken (``applied``: its stamp [ns] and
+        values) follow. Every message is a kept one, refilled.
+        """
         k = self.plant.k
         ns = self._stamp_ns(k)
-        stamp = stamp_from_ns(ns)
-        if abs(time_from_stamp(stamp) - k * self.plant.dt) >= 1e-9:
+        if abs(time_from_ns(ns) - k * self.plant.dt) >= 1e-9:
             self.get_logger().error(
-                f'stamp of sample {k} is {time_from_stamp(stamp)!r} s, not k dt = '
+                f'stamp of sample {k} is {time_from_ns(ns)!r} s, not k dt = '
                 f'{k * self.plant.dt!r} s', throttle_duration_sec=_WARN_THROTTLE)
-        if self.param_values['publish_clock']:
-            clock = Clock()
-            clock.clock = stamp
-            self.clock_publisher.publish(clock)
         x = self.plant.x
-        self.state_publisher.publish(joint_state(stamp, STATE_NAMES, x[:4], x[4:]))
+        self.state_publisher.publish(self._state_msg.fill(ns, x[:4], x[4:]))
         y = self.plant.measure()
-        self.encoders_publisher.publish(joint_state(stamp, JOINTS, y[:2]))
-        self.tip_publisher.publish(Float64(data=float(y[2])))
-        self.tip_stamped_publisher.publish(joint_state(stamp, (TIP_NAME,), y[2:3]))
+        self.encoders_publisher.publish(self._encoders_msg.fill(ns, y[:2]))
+        self.tip_stamped_publisher.publish(self._tip_stamped_msg.fill(ns, y[2:3]))
         self._await_ns = ns
         self._sent_wall = time.monotonic()
+        tip = self._tip_msg
+        tip.data = float(y[2])
+        self.tip_publisher.publish(tip)
+        if self.param_values['publish_clock']:
+            clock = self._clock_msg
+            clock.clock.sec = ns // 1_000_000_000
+            clock.clock.nanosec = ns % 1_000_000_000
+            self.clock_publisher.publish(clock)
+        if applied is not None:
+            self.applied_publisher.publish(self._applied_msg.fill(applied[0], effort=applied[1]))
         second = ns // 1_000_000_000
         if second != self._last_second:
             self._last_second = second
-            self._report(stamp)
+            self._report(stamp_from_ns(ns))
 
     def _advance(self):
         """Step 5: integrate under the held command, publish the torques, then sample k+1."""
         k = self.plant.k
-        stamp = stamp_from_ns(self._stamp_ns(k))
+        ns = self._stamp_ns(k)
         self._await_ns = None
         try:
             result = self.plant.step(self.held)
         except FloatingPointError as exc:
             self.halted = True
-            self._stop(stamp, DiagnosticStatus.ERROR, f'plant diverged at step {k}: {exc}')
+            self._stop(stamp_from_ns(ns), DiagnosticStatus.ERROR,
+                       f'plant diverged at step {k}: {exc}')
             return
-        self.applied_publisher.publish(
-            joint_state(stamp, JOINTS, effort=result.u_motor + result.u_ext))
+        applied = (ns, result.u_motor + result.u_ext)
         if self.n_steps and self.plant.k >= self.n_steps:
-            self._stop(stamp, DiagnosticStatus.OK, 'run complete')
+            self.applied_publisher.publish(self._applied_msg.fill(ns, effort=applied[1]))
+            self._stop(stamp_from_ns(ns), DiagnosticStatus.OK, 'run complete')
             return
-        self._publish_sample()
+        self._publish_sample(applied)
 
     def _stop(self, stamp, level, message):
         self.complete = True

@@ -1,0 +1,216 @@
+"""Tests of the node runtime helpers of ``flexarm_ros.nodes.common``: executors, messages, DDS."""
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+from rclpy.serialization import deserialize_message, serialize_message
+from ros_helpers import wait_for
+from sensor_msgs.msg import JointState
+
+from flexarm_ros.nodes.common import (
+    DDS_PROFILE_ENV, DDS_PROFILE_XML, DEFAULT_NODE_EXECUTOR, EXECUTOR_ENV, joint_state,
+    joint_values, JOINTS, JointStateMessage, make_node_executor, node_executor_name,
+    NODE_EXECUTORS, ns_from_stamp, run, stamp_from_ns, use_dds_profile)
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+# ----------------------------------------------------------------------------
+# Choosing the executor.
+
+def test_default_executor_is_events_when_rclpy_has_it():
+    assert set(NODE_EXECUTORS) >= {'single', 'multi'}
+    assert DEFAULT_NODE_EXECUTOR == ('events' if 'events' in NODE_EXECUTORS else 'single')
+    assert node_executor_name([], {}) == DEFAULT_NODE_EXECUTOR
+    assert node_executor_name(['prog'], {EXECUTOR_ENV: '  '}) == DEFAULT_NODE_EXECUTOR
+
+
+@pytest.mark.parametrize('argv, environ, expected', [
+    (['prog'], {EXECUTOR_ENV: 'multi'}, 'multi'),
+    (['prog', '--executor', 'single'], {EXECUTOR_ENV: 'multi'}, 'single'),
+    (['prog', '--executor=multi'], {}, 'multi'),
+    (['prog', '--executor', 'multi', '--executor', 'single'], {}, 'single'),
+    (['prog', '--other', 'x'], {EXECUTOR_ENV: 'single'}, 'single'),
+])
+def test_executor_from_arguments_then_environment(argv, environ, expected):
+    assert node_executor_name(argv, environ) == expected
+
+
+@pytest.mark.parametrize('argv, environ, match', [
+    (['prog', '--executor', 'fast'], {}, r"--executor: expected one of .*single.*got 'fast'"),
+    (['prog', '--executor'], {}, '--executor: expected one of'),
+    (['prog'], {EXECUTOR_ENV: 'Events'}, f"{EXECUTOR_ENV}: expected one of .*got 'Events'"),
+])
+def test_unknown_executor_is_refused(argv, environ, match):
+    with pytest.raises(ValueError, match=match):
+        node_executor_name(argv, environ)
+
+
+def test_run_refuses_an_unknown_executor_before_starting_anything():
+    class Never:
+        built = False
+
+        def __init__(self):
+            Never.built = True
+
+    assert run(Never, ['prog', '--executor', 'nope']) == 2
+    assert not Never.built
+
+
+def test_make_node_executor_falls_back_for_coroutine_callbacks(ros):
+    from rclpy.node import Node
+
+    async def tick():
+        return None
+    with pytest.raises(ValueError, match="executor: expected one of .*got 'x'"):
+        make_node_executor('x', None, ros.context)
+    for label, callback, events_name in (('plain', lambda: None, 'events'),
+                                         ('coroutine', tick, 'single')):
+        node = Node(f'{label}_exec_node', context=ros.context)  # not in the harness
+        node.create_timer(10.0, callback)
+        try:
+            for name in NODE_EXECUTORS:
+                executor, used = make_node_executor(name, node)
+                try:
+                    assert used == (events_name if name == 'events' else name)
+                    assert node in executor.get_nodes()
+                finally:
+                    executor.remove_node(node)
+                    executor.shutdown(timeout_sec=1.0)
+        finally:
+            node.destroy_node()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize('executor', [e for e in ('events', 'single') if e in NODE_EXECUTORS])
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_node_process_spins_and_exits_cleanly_on_signals(ros, cleanup, executor, sig):
+    ns = f'/exec_{executor}_{sig.name.lower()}'
+    env = dict(os.environ, **{EXECUTOR_ENV: executor, 'PYTHONUNBUFFERED': '1'})
+    proc = subprocess.Popen(
+        [sys.executable, '-m', 'flexarm_ros.nodes.controller', '--ros-args', '-r',
+         f'__ns:={ns}'], cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+        text=True)
+    try:
+        probe = ros.node(f'probe_{executor}_{sig.name.lower()}', namespace=ns)
+        got = []
+        probe.create_subscription(JointState, 'torque_command', got.append, 10)
+        pub = probe.create_publisher(JointState, 'estimated_encoders', 10)
+        wait_for(lambda: pub.get_subscription_count() >= 1, 30.0, 'the controller to subscribe')
+        wait_for(lambda: probe.count_publishers(f'{ns}/torque_command') >= 1, 10.0,
+                 'the torque publisher')
+        # the node answers (its executor spins), then stops on the signal
+        deadline = time.monotonic() + 10.0
+        while not got and time.monotonic() < deadline:
+            pub.publish(joint_state(stamp_from_ns(1_000_000), JOINTS, (0.1, 0.2), (0.0, 0.0)))
+            time.sleep(0.05)
+        assert got and ns_from_stamp(got[0].header.stamp) == 1_000_000
+        assert len(got[0].effort) == 2 and all(math.isfinite(v) for v in got[0].effort)
+        proc.send_signal(sig)
+        out, _ = proc.communicate(timeout=15.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, out
+    assert 'Traceback' not in out, out
+
+
+# ----------------------------------------------------------------------------
+# Messages.
+
+def test_kept_joint_state_equals_a_built_one_and_refills():
+    kept = JointStateMessage(JOINTS, position=2, velocity=2)
+    msg = kept.fill(1_234_567_890_123, np.array([0.5, -1.25]), (2.0, 3.0))
+    built = joint_state(stamp_from_ns(1_234_567_890_123), JOINTS, (0.5, -1.25), (2.0, 3.0))
+    first = serialize_message(msg)
+    assert first == serialize_message(built)
+    again = kept.fill(7, (1.0, 2.0))  # omitted arrays keep their values
+    assert again is msg
+    assert ns_from_stamp(again.header.stamp) == 7
+    assert list(again.position) == [1.0, 2.0] and list(again.velocity) == [2.0, 3.0]
+    back = deserialize_message(first, JointState)  # what was published is unchanged
+    assert ns_from_stamp(back.header.stamp) == 1_234_567_890_123
+    assert list(back.position) == [0.5, -1.25] and not back.effort
+    with pytest.raises(IndexError):
+        kept.fill(0, (1.0, 2.0, 3.0))
+
+
+def test_kept_effort_only_message():
+    kept = JointStateMessage(JOINTS, effort=2)
+    msg = kept.fill(5, effort=(0.25, -0.5))
+    assert list(msg.name) == list(JOINTS) and not msg.position and not msg.velocity
+    assert list(msg.effort) == [0.25, -0.5]
+
+
+@pytest.mark.parametrize('names, values, expected', [
+    (['joint1', 'joint2'], [1.0, 2.0], [1.0, 2.0]),
+    (['joint2', 'joint1'], [1.0, 2.0], [2.0, 1.0]),
+    ([], [1.0, 2.0], [1.0, 2.0]),
+])
+def test_joint_values_orders_by_name(names, values, expected):
+    msg = JointState(name=names, effort=values)
+    out = joint_values(msg, 'effort')
+    assert isinstance(out, np.ndarray) and out.dtype == float
+    assert out.tolist() == expected
+
+
+@pytest.mark.parametrize('names, values, match', [
+    (['joint1', 'joint2'], [1.0], 'effort: expected 2 values, got 1'),
+    (['joint1', 'joint3'], [1.0, 2.0], r"name: expected \['joint1', 'joint2'\]"),
+    (['joint1', 'joint1'], [1.0, 2.0], 'name: expected'),
+    (['joint1'], [1.0, 2.0], 'name: expected'),
+    (['joint1', 'joint2'], [1.0, float('nan')],
+     r'effort: values must be finite, got \[1.0, nan\]'),
+    (['joint2', 'joint1'], [float('inf'), 2.0], r'values must be finite, got \[2.0, inf\]'),
+])
+def test_joint_values_refuses_bad_messages(names, values, match):
+    with pytest.raises(ValueError, match=match):
+        joint_values(JointState(name=names, effort=values), 'effort')
+
+
+# ----------------------------------------------------------------------------
+# Fast DDS profile.
+
+def test_dds_profile_is_written_and_set(tmp_path, monkeypatch):
+    monkeypatch.setattr('tempfile.tempdir', str(tmp_path))
+    env = {}
+    path = use_dds_profile(env)
+    assert env == {'FASTRTPS_DEFAULT_PROFILES_FILE': path}
+    assert os.path.dirname(path) == str(tmp_path)
+    with open(path, encoding='utf-8') as stream:
+        assert stream.read() == DDS_PROFILE_XML
+    assert '<port_queue_capacity>8192</port_queue_capacity>' in DDS_PROFILE_XML
+    assert use_dds_profile(env) == path  # idempotent
+
+
+@pytest.mark.parametrize('env, expected', [
+    ({'FASTDDS_DEFAULT_PROFILES_FILE': '/mine.xml'}, '/mine.xml'),
+    ({'FASTRTPS_DEFAULT_PROFILES_FILE': '/old.xml'}, '/old.xml'),
+    ({DDS_PROFILE_ENV: '0'}, None),
+    ({'RMW_IMPLEMENTATION': 'rmw_cyclonedds_cpp'}, None),
+    ({DDS_PROFILE_ENV: '/given.xml'}, '/given.xml'),
+])
+def test_dds_profile_respects_the_environment(env, expected):
+    before = dict(env)
+    assert use_dds_profile(env) == expected
+    if expected in (None, '/mine.xml', '/old.xml'):
+        assert env == before  # nothing set
+    else:
+        assert env['FASTRTPS_DEFAULT_PROFILES_FILE'] == expected
+
+
+def test_this_process_uses_the_profile():
+    # common was imported above: the variable is set unless the environment chose otherwise
+    chosen = os.environ.get(DDS_PROFILE_ENV, '').strip()
+    value = os.environ.get('FASTRTPS_DEFAULT_PROFILES_FILE') or os.environ.get(
+        'FASTDDS_DEFAULT_PROFILES_FILE')
+    assert (value is None) == (chosen == '0' or os.environ.get(
+        'RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') not in ('', 'rmw_fastrtps_cpp',
+                                                          'rmw_fastrtps_dynamic_cpp'))
