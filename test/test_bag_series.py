@@ -407,3 +407,26 @@ def test_parse_joint_state_matches_rclpy(frame_id, names, arrays):
     assert [list(a) for a in got] == [list(a) for a in arrays]
     assert parse_joint_state(b'\x01\x00\x00\x00' + b'\x00' * 40) is None  # big endian
     assert parse_joint_state(serialize_message(msg)[:14]) is None
+
+
+def test_encoded_messages_decode_to_the_messages(run):
+    """The rclpy-free encoding of write_sim_bag gives the messages sim_messages builds."""
+    from rclpy.serialization import deserialize_message
+
+    from flexarm_ros.bag import cdr_size
+
+    n = 1500  # past the first flag change and two diagnostics seconds
+    series = {key: value[:n] for key, value in run['series'].items()}
+    built = list(sim_messages(run['scenario'], series))
+    encoded = list(sim_messages(run['scenario'], series, encoded=True))
+    assert len(built) == len(encoded)
+    kinds = set()
+    for (topic, msg, log_ns), (topic_e, data, log_ns_e) in zip(built, encoded):
+        assert (topic, log_ns) == (topic_e, log_ns_e)
+        if isinstance(data, bytes):
+            kinds.add(type(msg).__name__)
+            assert len(data) == cdr_size(msg)
+            assert deserialize_message(data, type(msg)) == msg, topic
+        else:
+            assert data == msg
+    assert kinds == {'JointState', 'Float64', 'UInt8', 'Clock'}

@@ -36,6 +36,7 @@ given, else NaN) and the injector's own status.
 import json
 import os
 import re
+import struct
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 import numpy as np
@@ -45,6 +46,7 @@ from std_msgs.msg import Float64, String, UInt8
 import yaml
 
 from flexarm_ros.bag import BagWriter, DEFAULT_CHUNK_SIZE, type_name_of
+from flexarm_ros.bag.cdr import JointStateEncoder
 from flexarm_ros.core.model import clamped_angles
 # _kv is the formatting of FlexarmNode.publish_status (private to nodes.common).
 from flexarm_ros.nodes.common import (
@@ -57,6 +59,7 @@ __all__ = [
     'MONITOR_STAMPED_NAMES',
     'SIM_TOPICS',
     'SOURCE',
+    'encoders',
     'normalize_namespace',
     'scheduled_events',
     'sim_messages',
@@ -210,7 +213,7 @@ def scheduled_events(scenario):
             for ev in scenario.events]
 
 
-def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None):
+def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=False):
     """
     Yield the messages of the node graph for an offline run, in time order.
 
@@ -226,13 +229,17 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None):
     wall_time : float, optional
         Wall time of the offline run [s], for the plant's
         ``sim_seconds_per_wall_second``; NaN when not given.
+    encoded : bool
+        Yield the per-sample messages (JointState, Float64, UInt8, Clock) as
+        their CDR bytes, encoded without rclpy (:func:`encoders`), the others
+        as messages: what :func:`write_sim_bag` writes.
 
     Yields
     ------
     topic : str
         Full topic name.
-    msg : object
-        The ROS message.
+    msg : object or bytes
+        The ROS message (or its CDR bytes, see ``encoded``).
     log_time_ns : int
         Sim time of the sample [ns].
 
@@ -266,7 +273,9 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None):
     threshold = float(scenario.monitor.threshold)
     dwell = float(scenario.monitor.dwell)
     field = scenario.observer.field
-    js = joint_state
+    js, clock, float64, uint8 = joint_state, _clock, Float64, UInt8
+    if encoded:
+        js, clock, float64, uint8 = encoders()
 
     for event in scheduled_events(scenario):
         yield topic[Topics.EVENTS], String(data=json.dumps(event)), 0
@@ -277,10 +286,10 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None):
         stamp = stamp_from_ns(ns_k)
         new_second = k == 0 or ns_k // _NS_PER_S != stamp_ns(k - 1, dt) // _NS_PER_S
         # plant: the sample
-        yield topic[Topics.CLOCK], Clock(clock=stamp), ns_k
+        yield topic[Topics.CLOCK], clock(stamp), ns_k
         yield topic[Topics.SIM_STATE], js(stamp, STATE_NAMES, x[k, :4], x[k, 4:]), ns_k
         yield topic[Topics.ENCODERS], js(stamp, JOINTS, y[k, :2]), ns_k
-        yield topic[Topics.TIP_DEFLECTION], Float64(data=float(y[k, 2])), ns_k
+        yield topic[Topics.TIP_DEFLECTION], float64(data=float(y[k, 2])), ns_k
         yield topic[Topics.TIP_DEFLECTION_STAMPED], js(stamp, (TIP_NAME,), y[k, 2:3]), ns_k
         if new_second:
             yield topic[Topics.DIAGNOSTICS], _status(
@@ -320,8 +329,8 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None):
                 }, stamp), ns_k
         # monitor
         flag = int(flags[k])
-        yield topic[Topics.EPSILON], Float64(data=float(eps[k])), ns_k
-        yield topic[Topics.FLAG], UInt8(data=flag), ns_k
+        yield topic[Topics.EPSILON], float64(data=float(eps[k])), ns_k
+        yield topic[Topics.FLAG], uint8(data=flag), ns_k
         yield (topic[Topics.MONITOR_STAMPED],
                js(stamp, MONITOR_STAMPED_NAMES, (eps[k], float(flag))), ns_k)
         if flag != last_flag or new_second:
@@ -343,6 +352,53 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None):
         yield topic[Topics.DIAGNOSTICS], _status(
             ns, 'plant', DiagnosticStatus.OK, 'run complete',
             _plant_values(n, dt, throughput), stamp_from_ns(ns_k)), ns_k
+
+
+def _clock(stamp):
+    return Clock(clock=stamp)
+
+
+_CDR_FLOAT64 = struct.Struct('<4sd')
+_CDR_UINT8 = struct.Struct('<4sB')
+_CDR_CLOCK = struct.Struct('<4siI')
+_CDR_HEADER = b'\x00\x01\x00\x00'
+
+
+def encoders():
+    """
+    Return the byte encoders ``sim_messages(..., encoded=True)`` uses.
+
+    Returns
+    -------
+    tuple of callable
+        ``joint_state(stamp, names, position, velocity, effort)`` (as
+        :func:`~flexarm_ros.nodes.common.joint_state`), ``clock(stamp)``,
+        ``float64(data=...)`` and ``uint8(data=...)``, each giving CDR bytes.
+
+    """
+    cache = {}
+
+    def joint_state_bytes(stamp, names, position=None, velocity=None, effort=None):
+        position = () if position is None else position
+        velocity = () if velocity is None else velocity
+        effort = () if effort is None else effort
+        key = (tuple(names), len(position), len(velocity), len(effort))
+        encoder = cache.get(key)
+        if encoder is None:
+            encoder = cache[key] = JointStateEncoder(*key)
+        return encoder.encode(stamp.sec * _NS_PER_S + stamp.nanosec, position, velocity,
+                              effort)
+
+    def clock_bytes(stamp):
+        return _CDR_CLOCK.pack(_CDR_HEADER, stamp.sec, stamp.nanosec)
+
+    def float64_bytes(data):
+        return _CDR_FLOAT64.pack(_CDR_HEADER, data)
+
+    def uint8_bytes(data):
+        return _CDR_UINT8.pack(_CDR_HEADER, data)
+
+    return joint_state_bytes, clock_bytes, float64_bytes, uint8_bytes
 
 
 def write_sim_bag(path, scenario, series, namespace=NAMESPACE, compression='zstd',
@@ -401,8 +457,11 @@ def write_sim_bag(path, scenario, series, namespace=NAMESPACE, compression='zstd
         writer.add_metadata(METADATA_NAME, record)
         for topic, (type_name, qos) in sim_topics(ns).items():
             writer.add_topic(topic, type_name, qos)
-        for topic, msg, log_ns in sim_messages(scenario, series, ns, wall_time):
-            writer.write_message(topic, msg, log_ns)
+        for topic, msg, log_ns in sim_messages(scenario, series, ns, wall_time, encoded=True):
+            if isinstance(msg, bytes):
+                writer.write(topic, msg, log_ns)
+            else:
+                writer.write_message(topic, msg, log_ns)
     finally:
         writer.close()
     return writer.path
