@@ -29,7 +29,7 @@ from flexarm_ros.core.model import clamped_angles
 from flexarm_ros.core.scenario import load_scenario, SCENARIO_DIR, scenario_from_dict
 from flexarm_ros.core.simulator import SERIES, Simulation
 from flexarm_ros.nodes.common import (
-    CLOCK_QOS, COMMAND_QOS, EVENTS_QOS, joint_state, SENSOR_QOS, stamp_from_ns, Topics)
+    CLOCK_QOS, COMMAND_PUB_QOS, EVENTS_QOS, joint_state, SENSOR_QOS, stamp_from_ns, Topics)
 
 DURATION = 2.5
 DT = 1e-3
@@ -118,7 +118,7 @@ def test_topics_types_qos_and_counts(run):
         assert [(q.history, q.depth, q.reliability, q.durability) for q in info.qos_profiles] \
             == [(q.history, q.depth, q.reliability, q.durability) for q in qos], topic
     assert topics[f'{NS}/encoders'].qos_profiles[0].reliability == SENSOR_QOS.reliability
-    assert topics[f'{NS}/torque_command'].qos_profiles[0].depth == COMMAND_QOS.depth
+    assert topics[f'{NS}/torque_command'].qos_profiles[0].depth == COMMAND_PUB_QOS.depth
     assert topics['/clock'].qos_profiles[0].depth == CLOCK_QOS.depth
     assert topics[f'{NS}/sim/events'].qos_profiles[0].durability == EVENTS_QOS.durability
     assert len(topics['/diagnostics'].qos_profiles) == 4

@@ -50,7 +50,7 @@ from flexarm_ros.bag.cdr import JointStateEncoder
 from flexarm_ros.core.model import clamped_angles
 # _kv is the formatting of FlexarmNode.publish_status (private to nodes.common).
 from flexarm_ros.nodes.common import (
-    _kv, CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENTS_QOS, joint_state, JOINTS, NAMESPACE,
+    _kv, CLOCK_QOS, COMMAND_PUB_QOS, DIAGNOSTICS_QOS, EVENTS_QOS, joint_state, JOINTS, NAMESPACE,
     SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, TIP_NAME, Topics)
 from flexarm_ros.nodes.monitor import FLAG_STATUS, STAMPED_NAMES
 
@@ -85,12 +85,12 @@ SIM_TOPICS = {
     Topics.TIP_DEFLECTION_STAMPED: (JointState, (SENSOR_QOS,), ('plant',)),
     Topics.ESTIMATED_ENCODERS: (JointState, (SENSOR_QOS,), ('observer',)),
     Topics.ESTIMATED_STATE: (JointState, (SENSOR_QOS,), ('observer',)),
-    Topics.TORQUE_COMMAND: (JointState, (COMMAND_QOS,), ('controller',)),
-    Topics.REFERENCE: (JointState, (COMMAND_QOS,), ('controller',)),
-    Topics.EPSILON: (Float64, (COMMAND_QOS,), ('monitor',)),
-    Topics.FLAG: (UInt8, (COMMAND_QOS,), ('monitor',)),
-    Topics.MONITOR_STAMPED: (JointState, (COMMAND_QOS,), ('monitor',)),
-    Topics.APPLIED_TORQUE: (JointState, (COMMAND_QOS,), ('plant',)),
+    Topics.TORQUE_COMMAND: (JointState, (COMMAND_PUB_QOS,), ('controller',)),
+    Topics.REFERENCE: (JointState, (COMMAND_PUB_QOS,), ('controller',)),
+    Topics.EPSILON: (Float64, (COMMAND_PUB_QOS,), ('monitor',)),
+    Topics.FLAG: (UInt8, (COMMAND_PUB_QOS,), ('monitor',)),
+    Topics.MONITOR_STAMPED: (JointState, (COMMAND_PUB_QOS,), ('monitor',)),
+    Topics.APPLIED_TORQUE: (JointState, (COMMAND_PUB_QOS,), ('plant',)),
     # the plant publishes the initial events (the injector, events fired live)
     Topics.EVENTS: (String, (EVENTS_QOS,), ('plant',)),
     # every node has a diagnostics publisher; these four publish in an offline run

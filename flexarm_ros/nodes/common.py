@@ -48,6 +48,7 @@ from flexarm_ros.core.simulator import Simulation
 
 __all__ = [
     'CLOCK_QOS',
+    'COMMAND_PUB_QOS',
     'COMMAND_QOS',
     'DDS_PROFILE_ENV',
     'DDS_PROFILE_XML',
@@ -142,6 +143,15 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
+#: What the publishers of the reliable streams (``torque_command``, ``reference``,
+#: ``sim/applied_torque``, the monitor's outputs) offer: COMMAND_QOS with a keep
+#: last 1000 writer history. The depth is not part of QoS matching; a reliable
+#: writer keeps a sample for a reader only while it is among its last ``depth``,
+#: so with 10 a recorder or collector lagging by more than 10 steps lost
+#: reliable samples once the loop ran faster than it (seen in processes mode).
+COMMAND_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                             reliability=ReliabilityPolicy.RELIABLE,
+                             durability=DurabilityPolicy.VOLATILE)
 #: ``/diagnostics``: reliable, keep last 10 (the usual diagnostics profile).
 DIAGNOSTICS_QOS = COMMAND_QOS
 #: ``sim/events``: reliable, transient local (late joiners get the history), keep last 1000.

@@ -13,7 +13,7 @@ from sensor_msgs.msg import JointState
 
 from flexarm_ros.core.controller import pd_law, PDController, Reference, REFERENCE_KINDS
 from flexarm_ros.nodes.common import (
-    COMMAND_QOS, controller_gain_specs, FlexarmNode, joint_values, JOINTS, JointStateMessage,
+    COMMAND_PUB_QOS, controller_gain_specs, FlexarmNode, joint_values, JOINTS, JointStateMessage,
     ns_from_stamp, ParamSpec, reference_defaults, run, SENSOR_QOS, time_from_ns, Topics)
 
 __all__ = ['ControllerNode', 'build_reference', 'main', 'reference_specs']
@@ -90,9 +90,9 @@ class ControllerNode(FlexarmNode):
         self.controller = self._build_controller(self.param_values)
         self._warm_up()
         self.torque_publisher = self.create_publisher(
-            JointState, Topics.TORQUE_COMMAND, COMMAND_QOS)
+            JointState, Topics.TORQUE_COMMAND, COMMAND_PUB_QOS)
         self.reference_publisher = self.create_publisher(
-            JointState, Topics.REFERENCE, COMMAND_QOS)
+            JointState, Topics.REFERENCE, COMMAND_PUB_QOS)
         self.create_subscription(JointState, Topics.ESTIMATED_ENCODERS,
                                  self.estimated_encoders_callback, SENSOR_QOS)
         # messages kept and refilled for every sample (no constructors per step)

@@ -31,7 +31,7 @@ from std_msgs.msg import Float64, UInt8
 
 from flexarm_ros.core.monitor import ACTIVE, ANOMALY, Monitor, NOT_ACTIVE
 from flexarm_ros.nodes.common import (
-    COMMAND_QOS, FlexarmNode, joint_state, joint_values, monitor_specs, ns_from_stamp, run,
+    COMMAND_PUB_QOS, FlexarmNode, joint_state, joint_values, monitor_specs, ns_from_stamp, run,
     stamp_from_ns, time_from_ns, Topics)
 
 __all__ = ['FLAG_STATUS', 'INPUT_QOS', 'MonitorNode', 'STAMPED_NAMES', 'main']
@@ -74,10 +74,10 @@ class MonitorNode(FlexarmNode):
         self.monitor = Monitor(values['monitor.threshold'], values['monitor.dwell'])
         Monitor(values['monitor.threshold'], values['monitor.dwell']).update(
             (0.0, 0.0), (0.0, 0.0), 0.0)  # compile the kernels before the first sample
-        self.epsilon_publisher = self.create_publisher(Float64, Topics.EPSILON, COMMAND_QOS)
-        self.flag_publisher = self.create_publisher(UInt8, Topics.FLAG, COMMAND_QOS)
+        self.epsilon_publisher = self.create_publisher(Float64, Topics.EPSILON, COMMAND_PUB_QOS)
+        self.flag_publisher = self.create_publisher(UInt8, Topics.FLAG, COMMAND_PUB_QOS)
         self.stamped_publisher = self.create_publisher(
-            JointState, Topics.MONITOR_STAMPED, COMMAND_QOS)
+            JointState, Topics.MONITOR_STAMPED, COMMAND_PUB_QOS)
         self.encoders_subscription = self.create_subscription(
             JointState, Topics.ENCODERS, self.encoders_callback, INPUT_QOS)
         self.estimated_subscription = self.create_subscription(

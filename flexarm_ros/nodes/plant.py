@@ -56,9 +56,10 @@ from flexarm_ros.core.plant import Plant
 from flexarm_ros.core.scenario import MAX_DURATION
 from flexarm_ros.core.sensors import PROFILES, SensorModel
 from flexarm_ros.nodes.common import (
-    check_model, CLOCK_QOS, COMMAND_QOS, dt_spec, EVENTS_QOS, FlexarmNode, joint_values, JOINTS,
-    JointStateMessage, model_specs, ns_from_stamp, ParamSpec, parse_events, run, SENSOR_QOS,
-    stamp_from_ns, stamp_ns, STATE_NAMES, steady_clock, time_from_ns, TIP_NAME, Topics)
+    check_model, CLOCK_QOS, COMMAND_PUB_QOS, COMMAND_QOS, dt_spec, EVENTS_QOS, FlexarmNode,
+    joint_values, JOINTS, JointStateMessage, model_specs, ns_from_stamp, ParamSpec, parse_events,
+    run, SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, steady_clock, time_from_ns, TIP_NAME,
+    Topics)
 from flexarm_ros.nodes.injector import normalize_events
 
 __all__ = ['CLOCK_MODES', 'PlantNode', 'STRUCTURAL', 'main']
@@ -151,7 +152,7 @@ class PlantNode(FlexarmNode):
         self.tip_stamped_publisher = self.create_publisher(
             JointState, Topics.TIP_DEFLECTION_STAMPED, SENSOR_QOS)
         self.applied_publisher = self.create_publisher(
-            JointState, Topics.APPLIED_TORQUE, COMMAND_QOS)
+            JointState, Topics.APPLIED_TORQUE, COMMAND_PUB_QOS)
         self.command_subscription = self.create_subscription(
             JointState, Topics.TORQUE_COMMAND, self.torque_command_callback, COMMAND_QOS)
         # messages kept and refilled for every sample (no constructors per step)
