@@ -87,13 +87,14 @@ def _check_series(result, ref):
     for key in ('x', 'xhat', 'y', 'u', 'ref', 'u_motor', 'u_ext', 'epsilon'):
         got = np.asarray(series[key], dtype=float).reshape(n, -1)
         want = np.asarray(ref[key], dtype=float).reshape(n, -1)
-        missing = np.flatnonzero(np.isnan(got[:, 0]))
+        # a row is missing if any of its columns is (y joins encoders and tip, two topics)
+        missing = np.flatnonzero(np.isnan(got).any(axis=1))
         if key in ('u', 'ref'):  # reliable, and the plant starts once all are connected
             assert missing.size == 0, (key, missing[:10])
         else:  # best effort (for epsilon: the monitor's inputs) may lose a few samples
             assert missing.size <= BEST_EFFORT_LOSS * n, (
                 f'{key}: {missing.size} samples missing: {missing[:20]}', result.graph)
-        ok = ~np.isnan(got[:, 0])
+        ok = ~np.isnan(got).any(axis=1)
         diff = np.max(np.abs(got[ok] - want[ok]))
         assert diff <= TOL, f'max |{key} - offline| = {diff:.3g}'
         if key in ('x', 'xhat'):
