@@ -81,7 +81,7 @@ from flexarm_ros.core.perturbations import active_collisions, collision_force
 from flexarm_ros.core.simulator import SERIES, Simulation
 from flexarm_ros.nodes.common import (
     CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, index_from_ns, joint_values, NAMESPACE,
-    NODE_NAMES, scenario_parameters, SENSOR_QOS, Topics, write_params_file)
+    NODE_NAMES, ros_namespace, scenario_parameters, SENSOR_QOS, Topics, write_params_file)
 from flexarm_ros.nodes.monitor import STAMPED_NAMES
 
 __all__ = [
@@ -197,15 +197,7 @@ class OrchestratorError(RuntimeError):
 
 def normalize_namespace(namespace):
     """Return ``'/ns'`` for ``'ns'``, ``'/ns'`` or ``'/ns/'``; raise ``ValueError`` if invalid."""
-    text = str(namespace).strip().strip('/')
-    if not text:
-        raise ValueError(f'--namespace: expected a non-empty name, got {namespace!r}')
-    for part in text.split('/'):
-        if not part or not (part[0].isalpha() or part[0] == '_') \
-                or not all(c.isalnum() or c == '_' for c in part):
-            raise ValueError(f'--namespace: {namespace!r} is not a valid ROS namespace '
-                             f'(letters, digits and _ per part, not starting with a digit)')
-    return '/' + text
+    return ros_namespace(namespace)
 
 
 def ros_environment(domain_id=None, environ=None):

@@ -71,7 +71,7 @@ from rosgraph_msgs.msg import Clock
 
 from flexarm_ros.bag import message_class, open_bag
 from flexarm_ros.nodes.common import (
-    CLOCK_QOS, COMMAND_QOS, EVENTS_QOS, SENSOR_QOS, Topics)
+    CLOCK_QOS, COMMAND_QOS, EVENTS_QOS, ros_namespace, SENSOR_QOS, Topics)
 
 __all__ = [
     'CLOCK_TOPIC',
@@ -179,15 +179,7 @@ def normalize_namespace(namespace, what='--namespace'):
         If it is empty or not a valid ROS namespace.
 
     """
-    text = str(namespace).strip().strip('/')
-    if not text:
-        raise ReplayError(f'{what}: expected a non-empty namespace, got {namespace!r}')
-    for part in text.split('/'):
-        if not part or not (part[0].isalpha() or part[0] == '_') \
-                or not all(c.isalnum() or c == '_' for c in part):
-            raise ReplayError(f'{what}: {namespace!r} is not a valid ROS namespace (letters, '
-                              f'digits and _ per part, not starting with a digit)')
-    return '/' + text
+    return ros_namespace(namespace, what, ReplayError)
 
 
 def parse_namespace(text):

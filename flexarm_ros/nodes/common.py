@@ -83,6 +83,7 @@ __all__ = [
     'parse_events',
     'reference_defaults',
     'reference_parameters',
+    'ros_namespace',
     'run',
     'scenario_parameters',
     'spin_until_shutdown',
@@ -251,6 +252,36 @@ use_dds_profile()
 
 # ----------------------------------------------------------------------------
 # Stamps.
+
+def ros_namespace(namespace, what='--namespace', error=ValueError):
+    """
+    Return ``'/a/b'`` for ``'a/b'``, ``'/a/b'`` or ``'/a/b/'``.
+
+    Parameters
+    ----------
+    namespace : str
+        The namespace (not the root).
+    what : str
+        How to name it in an error.
+    error : type
+        Exception class raised (a ValueError subclass).
+
+    Raises
+    ------
+    ValueError
+        ``error``, if it is empty or not a valid ROS namespace.
+
+    """
+    text = str(namespace).strip().strip('/')
+    if not text:
+        raise error(f'{what}: expected a non-empty namespace, got {namespace!r}')
+    for part in text.split('/'):
+        if not part or not (part[0].isalpha() or part[0] == '_') \
+                or not all(c.isalnum() or c == '_' for c in part):
+            raise error(f'{what}: {namespace!r} is not a valid ROS namespace (letters, '
+                        f'digits and _ per part, not starting with a digit)')
+    return '/' + text
+
 
 def stamp_ns(k, dt):
     """Integer nanoseconds of sample ``k`` for the step ``dt`` [s]: ``round(k dt 1e9)``."""
