@@ -73,16 +73,21 @@ from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 from std_srvs.srv import Trigger
 import yaml
 
+from flexarm_ros.bag.series import events_from_messages
+from flexarm_ros.contract.codec import decode_clock, MessageError
+from flexarm_ros.contract.diagnostics import status_name
+from flexarm_ros.contract.stamps import index_from_ns
+from flexarm_ros.contract.topics import (
+    CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENTS_QOS, LAYOUTS, NAMESPACE, ros_namespace,
+    SENSOR_QOS, Topics)
 from flexarm_ros.core.observer import FIELDS, observer_step
-from flexarm_ros.core.perturbations import active_collisions, collision_force
-from flexarm_ros.core.simulator import SERIES, Simulation
-from flexarm_ros.nodes.common import (
-    CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, index_from_ns, joint_values, NAMESPACE,
-    NODE_NAMES, ros_namespace, scenario_parameters, SENSOR_QOS, Topics, write_params_file)
-from flexarm_ros.nodes.monitor import STAMPED_NAMES
+from flexarm_ros.core.perturbations import perturbations_from_events, split_applied_torque
+from flexarm_ros.core.simulator import SERIES
+from flexarm_ros.nodes.common import NODE_NAMES, scenario_parameters, write_params_file
 
 __all__ = [
     'CLOCK_MODES',
@@ -125,6 +130,11 @@ INJECTOR_MODULE = 'flexarm_ros.nodes.injector'
 LAST_NODE = 'controller'
 #: The recording node (:mod:`flexarm_ros.nodes.recorder`), started before the others.
 RECORDER = 'recorder'
+#: Scheduling niceness of the node processes off the loop's critical path: the
+#: loop (plant -> observer -> controller) has a deadline every sample in
+#: realtime, the monitor, the injector and the recorder only have to keep up
+#: on average (deep input histories), so under CPU contention they yield.
+NICENESS = {'monitor': 5, 'injector': 10, RECORDER: 10}
 #: Wall time the recorder gets after SIGINT to drain its queue and close the file [s].
 _RECORDER_STOP = 30.0
 #: In process, at the stop: the recorder takes messages until its count rests this long [s],
@@ -470,6 +480,9 @@ class RunResult:
         node names, step timeouts, missing samples, wall times, throughput.
     signum : int or None
         The signal of an ``'interrupted'`` run.
+    events : list or None
+        The run's faults and collisions as ``sim/events`` announced them (the
+        scenario's and those injected at run time); None without collection.
 
     """
 
@@ -481,6 +494,7 @@ class RunResult:
     plant_status: dict
     graph: dict
     signum: object = None
+    events: object = None
 
 
 # ----------------------------------------------------------------------------
@@ -496,6 +510,18 @@ def _die_with_parent():
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):
         pass
+
+
+def _child_setup(niceness):
+    """Return the ``preexec_fn`` of a node process: parent-death signal, then niceness."""
+    def setup():
+        _die_with_parent()
+        if niceness:
+            try:
+                os.nice(niceness)
+            except OSError:
+                pass
+    return setup
 
 
 def _describe_exit(code):
@@ -526,8 +552,9 @@ class NodeProcess:
 
     """
 
-    def __init__(self, name, command, env, output=None, tail=40):
+    def __init__(self, name, command, env, output=None, tail=40, niceness=0):
         self.name = name
+        self.niceness = int(niceness)
         self.command = list(command)
         self.env = env
         self.output = output
@@ -544,7 +571,7 @@ class NodeProcess:
         self.expected_exit = False
         kwargs = {}
         if sys.platform.startswith('linux'):
-            kwargs['preexec_fn'] = _die_with_parent
+            kwargs['preexec_fn'] = _child_setup(self.niceness)
         self.popen = subprocess.Popen(
             self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
             stderr=subprocess.STDOUT, start_new_session=True, **kwargs)
@@ -763,8 +790,11 @@ class Collector(Node):
         self.collect = collect
         self.lock = threading.Lock()
         ns = self.get_namespace().rstrip('/')
-        self.plant_status_name = f'{ns}/plant: plant'
-        self.monitor_status_name = f'{ns}/monitor: anomaly monitor'
+        self.plant_status_name = status_name(ns, 'plant')
+        self.monitor_status_name = status_name(ns, 'monitor')
+        #: ``sim/events`` payloads (JSON texts) in arrival order: the scenario's
+        #: initial events and every event the injector added.
+        self.event_payloads = []
         n = self.n
         self.data = {
             'x': np.full((n, 8), np.nan), 'xhat': np.full((n, 8), np.nan),
@@ -801,78 +831,69 @@ class Collector(Node):
                                  reliability=contract.reliability,
                                  durability=contract.durability)
                 self.subs[key] = self.create_subscription(msg_type, topic,
-                                                          self._callback(key), qos)
+                                                          self._callback(key), qos, raw=True)
+            self.subs['events'] = self.create_subscription(
+                String, Topics.EVENTS, self.events_callback, EVENTS_QOS)
         self.subs['diag'] = self.create_subscription(
             DiagnosticArray, Topics.DIAGNOSTICS, self.diagnostics_callback,
             QoSProfile(history=DIAGNOSTICS_QOS.history, depth=1000,
                        reliability=DIAGNOSTICS_QOS.reliability,
                        durability=DIAGNOSTICS_QOS.durability))
         self.subs['clock'] = self.create_subscription(Clock, Topics.CLOCK,
-                                                      self.clock_callback, CLOCK_QOS)
+                                                      self.clock_callback, CLOCK_QOS, raw=True)
         self.start_client = self.create_client(Trigger, 'plant/start')
 
     # ------------------------------------------------------------------ callbacks
 
     def _callback(self, key):
-        if key == 'monitor':
-            return self.monitor_callback
-        fields = {'x': ('position', 'velocity'), 'xhat': ('position', 'velocity'),
-                  'enc': ('position',), 'tip': ('position',), 'u': ('effort',),
-                  'ref': ('position', 'velocity'), 'applied': ('effort',)}[key]
+        """Raw callback of a collected topic: decode with the contract's layout, file by step."""
+        layout = LAYOUTS[COLLECTED[key][1]]
         arr = self.data[key]
         n, dt = self.n, self.dt
         counts, last = self.counts, self.last_k
-        two = len(fields) == 2
+        monitor = key == 'monitor'
 
-        def callback(msg):
-            st = msg.header.stamp
-            k = index_from_ns(st.sec * 1_000_000_000 + st.nanosec, dt)
+        def callback(data):
             counts[key] += 1
             now = time.monotonic()
             if self.first_sample_wall is None:
                 self.first_sample_wall = now
             self.last_sample_wall = now
+            try:
+                ns, values = layout.decode(data)
+            except MessageError:  # leave the sample missing
+                if monitor:
+                    self.unfiled += 1
+                return
+            k = index_from_ns(ns, dt)
+            if monitor:
+                self.eps.append(float(values[0]))
+                self.flags.append(int(values[1]))
             if not 0 <= k < n:
                 self.out_of_range += 1
+                if monitor:
+                    self.unfiled += 1
                 return
-            try:
-                if two:
-                    a = getattr(msg, fields[0])
-                    arr[k, :len(a)] = a
-                    arr[k, len(a):] = getattr(msg, fields[1])
-                else:
-                    arr[k] = getattr(msg, fields[0])
-            except ValueError:  # wrong sizes: leave the sample missing
-                arr[k] = np.nan
-                return
+            arr[k] = values
             if k > last[key]:
                 last[key] = k
         return callback
 
-    def monitor_callback(self, msg):
-        """File ``monitor/stamped`` (epsilon, flag) under its step; keep the arrival order."""
-        self.counts['monitor'] += 1
-        try:
-            eps, flag = joint_values(msg, 'position', STAMPED_NAMES)
-        except ValueError:
-            self.unfiled += 1
-            return
-        self.eps.append(float(eps))
-        self.flags.append(int(flag))
-        st = msg.header.stamp
-        k = index_from_ns(st.sec * 1_000_000_000 + st.nanosec, self.dt)
-        if not 0 <= k < self.n:
-            self.out_of_range += 1
-            self.unfiled += 1
-            return
-        self.data['monitor'][k] = (eps, flag)
-        if k > self.last_k['monitor']:
-            self.last_k['monitor'] = k
+    def events_callback(self, msg):
+        """Keep every ``sim/events`` payload: the ground truth of the run's events."""
+        self.event_payloads.append(msg.data)
 
-    def clock_callback(self, msg):
+    def events(self, notes=None):
+        """Return the run's faults and collisions from ``sim/events`` (scenario and injected)."""
+        return events_from_messages(self.event_payloads, notes)
+
+    def clock_callback(self, data):
         """Count ``/clock`` and keep the latest time."""
         self.clock_count += 1
-        self.clock_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        try:
+            self.clock_ns = decode_clock(data)
+        except MessageError:
+            pass
 
     def diagnostics_callback(self, msg):
         """Follow the plant's status (completion, timeouts) and the monitor's flag changes."""
@@ -968,7 +989,6 @@ class Collector(Node):
         """
         n = self.n if n is None else int(n)
         sc = self.scenario
-        p = sc.model
         d = {key: arr[:n].copy() for key, arr in self.data.items()}
         out = {'t': np.arange(n) * self.dt}
         out['x'] = d['x']
@@ -976,21 +996,10 @@ class Collector(Node):
         out['y'] = np.hstack([d['enc'], d['tip']])
         out['u'] = d['u']
         out['ref'] = d['ref']
-        u_ext = np.zeros((n, 2))
-        sim = Simulation.from_scenario(sc)
-        rows = sim.perturbations.collision_rows
-        if rows.shape[0]:
-            zero = np.zeros(2)
-            t = out['t']
-            for k in range(n):
-                if np.any((rows[:, 0] <= t[k]) & (t[k] < rows[:, 1])):
-                    if np.isnan(d['x'][k, 0]):
-                        u_ext[k] = np.nan
-                        continue
-                    mask = active_collisions(t[k], rows)
-                    u_ext[k] = collision_force(d['x'][k], zero, rows, mask, p)[1]
-        out['u_motor'] = d['applied'] - u_ext
-        out['u_ext'] = u_ext
+        events = self.events() if self.event_payloads else list(sc.events)
+        rows = perturbations_from_events(events).collision_rows
+        out['u_motor'], out['u_ext'], _ = split_applied_torque(d['applied'], d['x'], out['t'],
+                                                               rows, sc.model)
         # epsilon and flag: monitor/stamped, filed by stamp
         eps = d['monitor'][:, 0]
         known = ~np.isnan(d['monitor'][:, 1])
@@ -1120,7 +1129,8 @@ class GraphRun:
         if opts.mode == 'processes':
             self.recorder = NodeProcess(
                 RECORDER, node_command(RECORDER, self.recorder_params_file, self.namespace,
-                                       opts.python), self.env, opts.output).start()
+                                       opts.python), self.env, opts.output,
+                niceness=NICENESS[RECORDER]).start()
             self._note(f'started {RECORDER} (pid {self.recorder.pid}): {self.record_path}')
             return
         try:
@@ -1379,7 +1389,8 @@ class GraphRun:
             proc = self.processes.get(name)
             if proc is None:
                 proc = NodeProcess(name, node_command(name, self.params_file, self.namespace,
-                                                      opts.python), self.env, opts.output)
+                                                      opts.python), self.env, opts.output,
+                                   niceness=NICENESS.get(name, 0))
                 self.processes[name] = proc
             proc.start()
             self._note(f'started {name} (pid {proc.pid})')
@@ -1587,10 +1598,13 @@ class GraphRun:
         graph = self.graph_facts()
         if col is not None and col.collect:
             graph['unfiled_monitor_messages'] = getattr(col, 'unfiled', 0)
+        events = None
+        if col is not None and col.collect:
+            events = col.events() if col.event_payloads else list(self.scenario.events)
         return RunResult(status=self.status or 'failed', error=self.error, series=series,
                          died=list(self.died), exit_codes=dict(self.exit_codes),
                          plant_status=dict(col.plant_status) if col is not None else {},
-                         graph=graph, signum=getattr(self, 'signum', None))
+                         graph=graph, signum=getattr(self, 'signum', None), events=events)
 
 
 class Interrupted(Exception):

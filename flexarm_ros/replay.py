@@ -70,7 +70,7 @@ from rclpy.qos import (
 from rosgraph_msgs.msg import Clock
 
 from flexarm_ros.bag import message_class, open_bag
-from flexarm_ros.nodes.common import (
+from flexarm_ros.contract.topics import (
     CLOCK_QOS, COMMAND_QOS, EVENTS_QOS, ros_namespace, SENSOR_QOS, Topics)
 
 __all__ = [

@@ -106,7 +106,11 @@ class Graph:
             by_stamp[ns_from_stamp(msg.header.stamp)] = value
         missing = [k for k in range(n) if stamp_ns(k, dt) not in by_stamp]
         assert not missing, f'{self.ns}: {len(missing)} samples of {key} missing: {missing[:5]}'
-        assert len(by_stamp) == n, f'{self.ns}: {len(by_stamp)} samples of {key}, not {n}'
+        # the observer publishes xhat_n as soon as it has stepped from sample n - 1, and the
+        # controller answers it: one sample past the run (the plant has stopped) at most
+        extra = set(by_stamp) - {stamp_ns(k, dt) for k in range(n)}
+        allowed = {stamp_ns(n, dt)} if key in ('xhat', 'u') else set()
+        assert extra <= allowed, f'{self.ns}: {len(by_stamp)} samples of {key}, not {n}'
         return np.array([by_stamp[stamp_ns(k, dt)] for k in range(n)])
 
     def check_against(self, ref):
@@ -184,7 +188,8 @@ def test_one_graph_matches_the_offline_run(ros, cleanup, tmp_path, record_proper
     for name, params in graph.per_node.items():
         node = graph.nodes[name]
         assert node.get_namespace() == '/flexarm'
-        assert node.get_parameter('use_sim_time').value is True
+        # time comes from the stamps of the inputs: no /clock subscription in the loop
+        assert node.get_parameter('use_sim_time').value is False
         for key, value in params.items():
             got = node.get_parameter(key).value
             assert got == value or list(got) == value, (name, key)

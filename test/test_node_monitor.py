@@ -154,28 +154,48 @@ def _expected_flags(core, ks, measured, estimated, first_ns=0):
             for k in ks]
 
 
-def test_new_estimate_publisher_resets_to_flag_1(ros, ns, cleanup):
-    """An observer restarts: its publisher stops, a new one starts; the flag goes back to 1."""
-    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003})
+def _publish_pairs(rec, publisher, ks, measured, estimated, first_ns=0):
+    """Publish the pairs of samples ``ks`` without waiting for answers (held samples)."""
+    for k in ks:
+        stamp = stamp_from_ns(first_ns + stamp_ns(k, DT))
+        rec.measured.publish(joint_state(stamp, JOINTS, measured[k]))
+        publisher.publish(joint_state(stamp, JOINTS, estimated[k]))
+
+
+def test_new_estimate_writer_resets_to_flag_1(ros, ns, cleanup):
+    """
+    An observer restarts: its writer stops, a new one starts; the flag goes back to 1.
+
+    The reset comes from the data (the new writer's sequence numbers, for
+    ``restart_confirm`` samples in a row), not from a publisher appearing: a
+    writer that sends nothing changes nothing.
+    """
+    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003,
+                                  'restart_confirm': 3})
     rng = np.random.default_rng(2)
     measured = rng.normal(0.0, 0.5, size=(16, 2))
     estimated = measured + 0.01  # eps = 2e-4 < threshold: 1 -> 2 after the dwell
-    estimated[8:10] += 0.5  # the restarted observer's first estimates are off
+    estimated[10:12] += 0.5  # the restarted observer's first estimates are off
     first = ros.node('observer_a', namespace=ns)
     pub_a = first.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
-    wait_for(lambda: mon.estimate_publishers == 2, 5.0, 'the second publisher to match')
-    assert mon.resets == 0  # no estimates yet: nothing to reset
+    idle = ros.node('observer_idle', namespace=ns)
+    idle.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
+    wait_for(lambda: mon.estimated_subscription.get_publisher_count() == 3, 5.0,
+             'the writers to match')
     core = Monitor(0.01, 0.003)
     flags = _feed(rec, pub_a, range(8), measured, estimated)
     assert flags == _expected_flags(core, range(8), measured, estimated)
-    assert flags[-1] == 2 and mon.resets == 0
+    assert flags[-1] == 2 and mon.resets == 0  # the idle writer changed nothing
     ros.remove(first)  # the observer dies
     second = ros.node('observer_b', namespace=ns)
     pub_b = second.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
-    wait_for(lambda: mon.resets == 1, 5.0, 'the reset on the new publisher')
+    wait_for(lambda: pub_b.get_subscription_count() > 0, 5.0, 'the new writer to match')
+    # its first samples are held until restart_confirm of them came in a row
+    _publish_pairs(rec, pub_b, range(8, 10), measured, estimated)
     core.reset()
-    flags = _feed(rec, pub_b, range(8, 16), measured, estimated)
-    assert flags == _expected_flags(core, range(8, 16), measured, estimated)
+    flags = _feed(rec, pub_b, range(10, 16), measured, estimated)
+    assert mon.resets == 1
+    assert flags == _expected_flags(core, range(10, 16), measured, estimated)
     assert flags[0] == 1 and flags[-1] == 2, flags
     statuses = wait_for(lambda: _statuses(rec, mon) if len(_statuses(rec, mon)) == 4 else None,
                         5.0, 'four monitor statuses')
@@ -185,9 +205,31 @@ def test_new_estimate_publisher_resets_to_flag_1(ros, ns, cleanup):
     assert values['flag'] == '1' and values['resets'] == '1'
 
 
+def test_stray_estimate_does_not_reset(ros, ns, cleanup):
+    """One message from another writer, or stamped far back, is dropped: no reset."""
+    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003})
+    measured = np.tile([0.3, -0.2], (12, 1))
+    estimated = measured + 0.01
+    later = 5_000_000_000
+    core = Monitor(0.01, 0.003)
+    flags = _feed(rec, rec.estimated, range(6), measured, estimated, later)
+    assert flags[-1] == 2
+    stray = ros.node('stray', namespace=ns)
+    pub = stray.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
+    wait_for(lambda: pub.get_subscription_count() > 0, 5.0, 'the stray writer to match')
+    pub.publish(joint_state(stamp_from_ns(later + stamp_ns(6, DT)), JOINTS, [9.0, 9.0]))
+    rec.estimated.publish(joint_state(stamp_from_ns(0), JOINTS, [9.0, 9.0]))
+    flags = _feed(rec, rec.estimated, range(6, 12), measured, estimated, later)
+    assert flags == [2] * 6 and mon.resets == 0
+    assert mon.unconfirmed_jumps == 2
+    expected = _expected_flags(core, range(12), measured, estimated, later)
+    assert [m.data for m in rec.get('flag')] == expected
+
+
 def test_time_jump_back_resets_to_flag_1(ros, ns, cleanup):
     """A looping replay: the stamps go back in time; the monitor starts over from flag 1."""
-    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003})
+    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003,
+                                  'restart_confirm': 3})
     measured = np.tile([0.3, -0.2], (8, 1))
     estimated = measured + 0.01
     later = 5_000_000_000  # the first pass at t = 5 s
@@ -195,12 +237,13 @@ def test_time_jump_back_resets_to_flag_1(ros, ns, cleanup):
     flags = _feed(rec, rec.estimated, range(8), measured, estimated, later)
     assert flags == _expected_flags(core, range(8), measured, estimated, later)
     assert flags[-1] == 2 and mon.resets == 0
-    # the replay starts over at t = 0: more than 1 s back
+    # the replay starts over at t = 0: more than 1 s back, confirmed by the third sample
+    _publish_pairs(rec, rec.estimated, range(2), measured, estimated)
     core.reset()
-    flags = _feed(rec, rec.estimated, range(8), measured, estimated)
-    assert flags == _expected_flags(core, range(8), measured, estimated)
+    flags = _feed(rec, rec.estimated, range(2, 8), measured, estimated)
+    assert flags == _expected_flags(core, range(2, 8), measured, estimated)
     assert flags[0] == 1 and flags[-1] == 2 and mon.resets == 1
-    assert mon.samples == 16 and mon.stale == 0
+    assert mon.samples == 14 and mon.stale == 0
 
 
 @pytest.mark.parametrize('name, value, reason', [

@@ -116,7 +116,8 @@ def test_descriptors_and_qos(ros, ns, cleanup):
     cfg = load_config()
     assert observer.get_parameter('observer.eta').value == cfg['observer']['eta']
     assert observer.get_parameter('observer.field').value == cfg['observer']['field']
-    assert observer.get_parameter('use_sim_time').value is True
+    # the loop nodes take time from their inputs' stamps: no /clock subscription
+    assert observer.get_parameter('use_sim_time').value is False
 
     def reliability(topic, subscriptions=False):
         get = feeder.rec.get_subscriptions_info_by_topic if subscriptions \
@@ -168,14 +169,19 @@ def test_buffers_by_stamp_steps_once_and_recovers(ros, ns, cleanup):
     feeder.sync(observer)
     assert observer.steps == 1 and observer.stale >= 2
 
-    # sample 2 loses its tip; sample 3 is complete: integrate over 2 with the held inputs
+    # x_hat_2 goes out as soon as the step from 1 is taken (before the sensors of 2)
     feeder.inputs(1, u=U[1], ref=REF[1])
     ref_obs.step(Y[1], U[1], REF[1], DT)
+    stamp, xhat = feeder.estimate(2)
+    assert stamp == stamp_ns(2, DT)
+    np.testing.assert_array_equal(xhat, ref_obs.xhat)
+
+    # sample 2 loses its tip; sample 3 is complete: integrate over 2 with the held inputs
     feeder.sensors(2, Y[2], tip=False)
     feeder.sync(observer)
-    assert observer.steps == 2 and feeder.rec.count('state') == 2
+    assert observer.steps == 2 and feeder.rec.count('state') == 3
     feeder.sensors(3, Y[3])
-    stamp, xhat = feeder.estimate(2)
+    stamp, xhat = feeder.estimate(3)
     assert stamp == stamp_ns(3, DT)
     ref_obs.step([Y[2][0], Y[2][1], Y[1][2]], U[1], REF[1], DT)
     np.testing.assert_array_equal(xhat, ref_obs.xhat)
@@ -183,16 +189,20 @@ def test_buffers_by_stamp_steps_once_and_recovers(ros, ns, cleanup):
 
     # the inputs of sample 3 never come: after input_timeout, the held ones
     feeder.sensors(4, Y[4])
-    stamp, xhat = feeder.estimate(3)
+    stamp, xhat = feeder.estimate(4)
     assert stamp == stamp_ns(4, DT)
     ref_obs.step(Y[3], U[1], REF[1], DT)
     np.testing.assert_array_equal(xhat, ref_obs.xhat)
     assert observer.held_input_steps == 1
 
-    # health at 1 Hz of sim time: OK at t = 0, WARN at t = 1 s after the losses
+    # health at 1 Hz of sim time: OK at t = 0, WARN at t = 1 s after the losses; the
+    # newest sample far ahead of the estimate (the plant went on): integrated up to it,
+    # only its estimate published
     feeder.inputs(4, u=U[4], ref=REF[4])
-    feeder.sensors(1500, Y[5])
-    feeder.estimate(4)
+    feeder.estimate(5)
+    feeder.sensors(1000, Y[5])
+    stamp, _ = feeder.estimate(6)
+    assert stamp == stamp_ns(1000, DT) and observer.skipped == 995
     wait_for(lambda: len([s for m in feeder.rec.get('diag') for s in m.status
                           if s.name == observer.status_name]) >= 2, 5.0, 'the second status')
     statuses = [s for m in feeder.rec.get('diag') for s in m.status
@@ -202,13 +212,43 @@ def test_buffers_by_stamp_steps_once_and_recovers(ros, ns, cleanup):
     assert statuses[0].level == DiagnosticStatus.OK and keys['steps'] == '0'
     assert statuses[1].level == DiagnosticStatus.WARN
     keys = {kv.key: kv.value for kv in statuses[1].values}
-    assert keys['steps'] == '1500' and keys['dls_used'] in ('true', 'false')
+    assert keys['steps'] == '1000' and keys['dls_used'] in ('true', 'false')
+    assert keys['skipped_estimates'] == '995'
     assert math.isfinite(float(keys['lambda_min']))
 
-    # a sample far older than the estimate: the clock restarted, back to initial_estimate
+    # one stray sample stamped 0 (any process on the domain can send it): held, then
+    # dropped when the running stream goes on; the estimate is not reset
+    feeder.inputs(1000, u=U[0], ref=REF[0])
+    feeder.sensors(1001, Y[1])
+    stamp, _ = feeder.estimate(7)
+    assert stamp == stamp_ns(1001, DT)
     feeder.sensors(0, Y[0])
-    stamp, xhat = feeder.estimate(5)
-    assert stamp == 0 and observer.resets == 1
+    feeder.sync(observer)
+    assert observer.resets == 0 and feeder.rec.count('state') == 8
+    feeder.inputs(1001, u=U[0], ref=REF[0])
+    feeder.sensors(1002, Y[2])
+    stamp, _ = feeder.estimate(8)
+    assert stamp == stamp_ns(1002, DT)
+    assert observer.resets == 0 and observer.unconfirmed_jumps == 1
+
+    # a stream more than 1 s ahead that persists (the plant went on while this node was
+    # stopped): caught up, not reset
+    confirm = observer.guard.confirm
+    for k in range(2500, 2500 + confirm):
+        feeder.sensors(k, Y[k % len(Y)])
+        feeder.sync(observer)
+    assert observer.resets == 0 and observer.guard.restarts == 1
+    stamp, _ = feeder.estimate(feeder.rec.count('state') - 1)
+    assert stamp >= stamp_ns(2510, DT)
+
+    # a stream far older that persists: the clock restarted, back to initial_estimate
+    count = feeder.rec.count('state')
+    for k in range(confirm):
+        feeder.sensors(k, Y[k % len(Y)])
+        feeder.sync(observer)
+    assert observer.resets == 1
+    stamp, xhat = feeder.estimate(count)
+    assert stamp < stamp_ns(confirm, DT)
     np.testing.assert_array_equal(xhat, XHAT0)
 
 

@@ -109,7 +109,7 @@ def test_namespace_and_sim_time_overrides(ros, cleanup):
     assert plant.get_parameter('sensors.torque_limit').value == [10.0, 5.0]
     default = ros.add(PlantNode(context=ros.context))
     assert default.get_namespace() == '/flexarm'
-    assert default.get_parameter('use_sim_time').value is True
+    assert default.get_parameter('use_sim_time').value is False  # it publishes /clock
 
 
 def test_publisher_qos(ros, ns, cleanup):

@@ -4,11 +4,10 @@ Recordings of offline runs: the messages the node graph would have published.
 :func:`sim_messages` turns the series of an offline run
 (:meth:`Simulation.run <flexarm_ros.core.simulator.Simulation.run>`) into the
 messages the node graph publishes for the same run, with the topics, types,
-stamps and contents of the nodes (:mod:`flexarm_ros.nodes.plant`,
-``observer``, ``controller``, ``monitor``, ``injector``), built with the same
-helpers (:func:`~flexarm_ros.nodes.common.joint_state`,
-:func:`~flexarm_ros.nodes.common.stamp_ns`, the core's
-:func:`~flexarm_ros.core.model.clamped_angles`). :func:`write_sim_bag` writes
+stamps and contents of the nodes, from the same graph contract
+(:mod:`flexarm_ros.contract`: the topic table, the byte layouts and the
+status builders) and the core's :func:`~flexarm_ros.core.model.clamped_angles`.
+:func:`write_sim_bag` writes
 them with :class:`~flexarm_ros.bag.BagWriter`, each channel with the QoS its
 publishers offer (:data:`SIM_TOPICS`), and the ``flexarm`` metadata record
 (scenario, source, namespace), so that a bag of ``flexarm-sim --record`` and
@@ -35,24 +34,25 @@ given, else NaN) and the injector's own status.
 
 import json
 import os
-import re
-import struct
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String, UInt8
 import yaml
 
-from flexarm_ros.bag import BagWriter, DEFAULT_CHUNK_SIZE, type_name_of
-from flexarm_ros.bag.cdr import JointStateEncoder
+from flexarm_ros.bag import BagWriter, DEFAULT_CHUNK_SIZE
+from flexarm_ros.contract.codec import (
+    encode_clock, encode_float64, encode_uint8, JointStateLayout)
+from flexarm_ros.contract.diagnostics import (
+    controller_status, diagnostic_array, FLAG_STATUS, hardware_id, monitor_status,
+    observer_status, plant_status, status_name)
+from flexarm_ros.contract.messages import joint_state
+from flexarm_ros.contract.stamps import ns_from_stamp, stamp_from_ns, stamp_ns
+from flexarm_ros.contract.topics import (
+    full_topic, JOINTS, LAYOUTS, MONITOR_STAMPED_NAMES, NAMESPACE, normalize_namespace,
+    STATE_NAMES, TIP_NAME, TOPICS, Topics)
 from flexarm_ros.core.model import clamped_angles
-# _kv is the formatting of FlexarmNode.publish_status (private to nodes.common).
-from flexarm_ros.nodes.common import (
-    _kv, CLOCK_QOS, COMMAND_PUB_QOS, DIAGNOSTICS_QOS, EVENTS_QOS, joint_state, JOINTS, NAMESPACE,
-    SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, TIP_NAME, Topics)
-from flexarm_ros.nodes.monitor import FLAG_STATUS, STAMPED_NAMES
 
 __all__ = [
     'METADATA_NAME',
@@ -72,72 +72,20 @@ __all__ = [
 METADATA_NAME = 'flexarm'
 #: ``source`` of the metadata record of a bag of this module.
 SOURCE = 'flexarm-sim'
-#: Joint names of ``monitor/stamped`` (position = [epsilon, flag]), the monitor node's.
-MONITOR_STAMPED_NAMES = STAMPED_NAMES
 
-#: Topic (relative to the namespace unless absolute) -> (message class, QoS offered
-#: by each publisher, publishing nodes), as the nodes create their publishers.
+#: Topic (relative to the namespace unless absolute) -> (type name, QoS offered by
+#: each publisher, publishing nodes) of an offline recording: the graph's
+#: topics (:data:`~flexarm_ros.contract.topics.TOPICS`), with the publishers
+#: of an offline run (the plant publishes the initial events; four nodes
+#: publish diagnostics).
 SIM_TOPICS = {
-    Topics.CLOCK: (Clock, (CLOCK_QOS,), ('plant',)),
-    Topics.SIM_STATE: (JointState, (SENSOR_QOS,), ('plant',)),
-    Topics.ENCODERS: (JointState, (SENSOR_QOS,), ('plant',)),
-    Topics.TIP_DEFLECTION: (Float64, (SENSOR_QOS,), ('plant',)),
-    Topics.TIP_DEFLECTION_STAMPED: (JointState, (SENSOR_QOS,), ('plant',)),
-    Topics.ESTIMATED_ENCODERS: (JointState, (SENSOR_QOS,), ('observer',)),
-    Topics.ESTIMATED_STATE: (JointState, (SENSOR_QOS,), ('observer',)),
-    Topics.TORQUE_COMMAND: (JointState, (COMMAND_PUB_QOS,), ('controller',)),
-    Topics.REFERENCE: (JointState, (COMMAND_PUB_QOS,), ('controller',)),
-    Topics.EPSILON: (Float64, (COMMAND_PUB_QOS,), ('monitor',)),
-    Topics.FLAG: (UInt8, (COMMAND_PUB_QOS,), ('monitor',)),
-    Topics.MONITOR_STAMPED: (JointState, (COMMAND_PUB_QOS,), ('monitor',)),
-    Topics.APPLIED_TORQUE: (JointState, (COMMAND_PUB_QOS,), ('plant',)),
-    # the plant publishes the initial events (the injector, events fired live)
-    Topics.EVENTS: (String, (EVENTS_QOS,), ('plant',)),
-    # every node has a diagnostics publisher; these four publish in an offline run
-    Topics.DIAGNOSTICS: (DiagnosticArray, (DIAGNOSTICS_QOS,) * 4,
-                         ('plant', 'observer', 'controller', 'monitor')),
+    name: (spec.type, (spec.qos,) * len(publishers), publishers)
+    for name, spec in TOPICS.items()
+    for publishers in [{Topics.EVENTS: ('plant',),
+                        Topics.DIAGNOSTICS: ('plant', 'observer', 'controller', 'monitor')
+                        }.get(name, spec.publishers)]
 }
-
-#: Component of each node's status name (``'<ns>/<node>: <component>'``).
-_COMPONENTS = {'plant': 'plant', 'observer': 'observer', 'controller': 'controller',
-               'monitor': 'anomaly monitor', 'injector': 'injector'}
-_NAME = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
 _NS_PER_S = 1_000_000_000
-
-
-def normalize_namespace(namespace):
-    """
-    Return ``namespace`` as an absolute ROS namespace without a trailing slash.
-
-    Parameters
-    ----------
-    namespace : str
-        ``'flexarm'``, ``'/flexarm'``, ``'/a/b/'``; ``''`` or ``'/'`` is the root.
-
-    Returns
-    -------
-    str
-        ``'/flexarm'``, ``'/a/b'``; ``''`` for the root.
-
-    Raises
-    ------
-    ValueError
-        If a part is not a valid ROS name.
-
-    """
-    if not isinstance(namespace, str):
-        raise ValueError(f'namespace: expected a string, got {namespace!r}')
-    text = namespace.strip().strip('/')
-    parts = text.split('/') if text else []
-    for part in parts:
-        if not _NAME.match(part):
-            raise ValueError(f'namespace: {namespace!r} is not a valid ROS namespace '
-                             f'(part {part!r})')
-    return ''.join('/' + p for p in parts)
-
-
-def _full(topic, ns):
-    return topic if topic.startswith('/') else f'{ns}/{topic}'
 
 
 def sim_topics(namespace=NAMESPACE):
@@ -156,41 +104,19 @@ def sim_topics(namespace=NAMESPACE):
 
     """
     ns = normalize_namespace(namespace)
-    return {_full(topic, ns): (type_name_of(cls), list(qos))
-            for topic, (cls, qos, _) in SIM_TOPICS.items()}
-
-
-def status_name(namespace, node):
-    """Name of a node's diagnostic status: ``'<ns>/<node>: <component>'``."""
-    return f'{normalize_namespace(namespace)}/{node}: {_COMPONENTS[node]}'
+    return {full_topic(topic, ns): (type_name, list(qos))
+            for topic, (type_name, qos, _) in SIM_TOPICS.items()}
 
 
 def _status(namespace, node, level, message, values, stamp):
-    """Build the ``DiagnosticArray`` that ``FlexarmNode.publish_status`` publishes."""
-    ns = normalize_namespace(namespace)
-    status = DiagnosticStatus(level=level, name=status_name(ns, node), message=message,
-                              hardware_id=ns.strip('/') or NAMESPACE)
-    status.values = [KeyValue(key=str(k), value=_kv(v)) for k, v in values.items()]
-    msg = DiagnosticArray()
-    msg.header.stamp = stamp
-    msg.status = [status]
-    return msg
+    """Build the ``DiagnosticArray`` that the node's ``publish_status`` publishes."""
+    return diagnostic_array(status_name(namespace, node), hardware_id(namespace), level,
+                            message, values, stamp)
 
 
 def _plant_values(k, dt, throughput):
-    """Return the plant's ``_status_values`` of a lockstep run without timeouts at step k."""
-    return {
-        'clock_mode': 'lockstep',
-        'k': k,
-        't': k * dt,
-        'step_timeouts': 0,
-        'rejected_commands': 0,
-        'stale_commands': 0,
-        'commands_on_time': 0,
-        'commands_missed': 0,
-        'command_timeout_active': False,
-        'sim_seconds_per_wall_second': throughput,
-    }
+    """Return the plant's status values of a lockstep run without timeouts at step k."""
+    return plant_status('lockstep', k, dt, {}, throughput)
 
 
 def _check_series(series, n=None):
@@ -253,7 +179,7 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
     n = _check_series(series)
     dt = float(scenario.dt)
     p = scenario.model
-    topic = {name: _full(name, ns) for name in SIM_TOPICS}
+    topic = {name: full_topic(name, ns) for name in SIM_TOPICS}
     throughput = float('nan')
     if wall_time is not None and wall_time > 0.0:
         throughput = n * dt / float(wall_time)
@@ -302,31 +228,16 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
                js(stamp, STATE_NAMES, xhat[k, :4], xhat[k, 4:]), ns_k)
         if new_second:
             yield topic[Topics.DIAGNOSTICS], _status(
-                ns, 'observer', DiagnosticStatus.OK, 'estimating', {
-                    'lambda_min': float(lam[k - 1]) if k else float('nan'),
-                    'dls_used': bool(dls[k - 1]) if k else False,
-                    'steps': k,
-                    'field': field,
-                    'samples_lost': 0,
-                    'held_input_steps': 0,
-                    'rejected_messages': 0,
-                    'stale_messages': 0,
-                    'failed_steps': 0,
-                    'off_grid_stamps': 0,
-                    'time_resets': 0,
-                }, stamp), ns_k
+                ns, 'observer', DiagnosticStatus.OK, 'estimating', observer_status(
+                    float(lam[k - 1]) if k else float('nan'), bool(dls[k - 1]) if k else False,
+                    k, field, {}), stamp), ns_k
         # controller
         yield topic[Topics.TORQUE_COMMAND], js(stamp, JOINTS, effort=u[k]), ns_k
         yield topic[Topics.REFERENCE], js(stamp, JOINTS, ref[k, :2], ref[k, 2:]), ns_k
         if new_second:
             yield topic[Topics.DIAGNOSTICS], _status(
-                ns, 'controller', DiagnosticStatus.OK, 'tracking', {
-                    'commands': k + 1,
-                    'rejected_estimates': 0,
-                    'reference_type': ref_type,
-                    'kp': kp,
-                    'kd': kd,
-                }, stamp), ns_k
+                ns, 'controller', DiagnosticStatus.OK, 'tracking',
+                controller_status(k + 1, 0, ref_type, kp, kd), stamp), ns_k
         # monitor
         flag = int(flags[k])
         yield topic[Topics.EPSILON], float64(data=float(eps[k])), ns_k
@@ -337,14 +248,8 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
             last_flag = flag
             level, message = FLAG_STATUS[flag]
             yield topic[Topics.DIAGNOSTICS], _status(
-                ns, 'monitor', level, message, {
-                    'flag': flag,
-                    'epsilon': float(eps[k]),
-                    'threshold': threshold,
-                    'dwell': dwell,
-                    'samples': k + 1,
-                    'resets': 0,
-                }, stamp), ns_k
+                ns, 'monitor', level, message, monitor_status(
+                    flag, float(eps[k]), threshold, dwell, k + 1, 0), stamp), ns_k
         # plant: the step k -> k+1 under u_k
         yield topic[Topics.APPLIED_TORQUE], js(stamp, JOINTS, effort=applied[k]), ns_k
     if n and n >= scenario.n_steps:
@@ -358,12 +263,6 @@ def _clock(stamp):
     return Clock(clock=stamp)
 
 
-_CDR_FLOAT64 = struct.Struct('<4sd')
-_CDR_UINT8 = struct.Struct('<4sB')
-_CDR_CLOCK = struct.Struct('<4siI')
-_CDR_HEADER = b'\x00\x01\x00\x00'
-
-
 def encoders():
     """
     Return the byte encoders ``sim_messages(..., encoded=True)`` uses.
@@ -372,31 +271,30 @@ def encoders():
     -------
     tuple of callable
         ``joint_state(stamp, names, position, velocity, effort)`` (as
-        :func:`~flexarm_ros.nodes.common.joint_state`), ``clock(stamp)``,
-        ``float64(data=...)`` and ``uint8(data=...)``, each giving CDR bytes.
+        :func:`~flexarm_ros.contract.messages.joint_state`), ``clock(stamp)``,
+        ``float64(data=...)`` and ``uint8(data=...)``, each giving CDR bytes
+        (the contract's layouts, :mod:`flexarm_ros.contract.codec`).
 
     """
-    cache = {}
+    cache = {layout.names + layout.lengths: layout for layout in LAYOUTS.values()}
 
     def joint_state_bytes(stamp, names, position=None, velocity=None, effort=None):
-        position = () if position is None else position
-        velocity = () if velocity is None else velocity
-        effort = () if effort is None else effort
-        key = (tuple(names), len(position), len(velocity), len(effort))
-        encoder = cache.get(key)
-        if encoder is None:
-            encoder = cache[key] = JointStateEncoder(*key)
-        return encoder.encode(stamp.sec * _NS_PER_S + stamp.nanosec, position, velocity,
-                              effort)
+        arrays = [() if a is None else a for a in (position, velocity, effort)]
+        key = tuple(names) + tuple(len(a) for a in arrays)
+        layout = cache.get(key)
+        if layout is None:
+            layout = cache[key] = JointStateLayout(names, *key[len(names):])
+        values = [float(v) for a in arrays for v in a]
+        return layout.encode(ns_from_stamp(stamp), values)
 
     def clock_bytes(stamp):
-        return _CDR_CLOCK.pack(_CDR_HEADER, stamp.sec, stamp.nanosec)
+        return encode_clock(ns_from_stamp(stamp))
 
     def float64_bytes(data):
-        return _CDR_FLOAT64.pack(_CDR_HEADER, data)
+        return encode_float64(data)
 
     def uint8_bytes(data):
-        return _CDR_UINT8.pack(_CDR_HEADER, data)
+        return encode_uint8(data)
 
     return joint_state_bytes, clock_bytes, float64_bytes, uint8_bytes
 

@@ -45,16 +45,17 @@ import numpy as np
 import yaml
 
 from flexarm_ros.bag.definitions import BagError
-from flexarm_ros.bag.offline import METADATA_NAME, MONITOR_STAMPED_NAMES, normalize_namespace
+from flexarm_ros.bag.offline import METADATA_NAME
 from flexarm_ros.bag.reader import BagReader, open_bag
+from flexarm_ros.contract.messages import joint_values
+from flexarm_ros.contract.stamps import ns_from_stamp
+from flexarm_ros.contract.topics import (
+    JOINTS, MONITOR_STAMPED_NAMES, normalize_namespace, STATE_NAMES, TIP_NAME, Topics)
 from flexarm_ros.core.model import clamped_angles
 from flexarm_ros.core.monitor import monitor_epsilon, NOT_ACTIVE
-from flexarm_ros.core.perturbations import active_collisions, collision_force, collision_table
-from flexarm_ros.core.perturbations import Collision as _PlantCollision
+from flexarm_ros.core.perturbations import perturbations_from_events, split_applied_torque
 from flexarm_ros.core.scenario import Collision, MAX_DURATION, scenario_from_dict, ScenarioError
 from flexarm_ros.core.simulator import SERIES
-from flexarm_ros.nodes.common import (
-    joint_values, JOINTS, ns_from_stamp, STATE_NAMES, TIP_NAME, Topics)
 
 __all__ = ['RecordedRun', 'detect_namespace', 'events_from_messages', 'parse_joint_state',
            'series_from_bag']
@@ -527,26 +528,12 @@ def _align(values, guess, expected, n):
 
 def _split_applied(applied, x, t, events, p, notes):
     """``u_motor`` and ``u_ext`` from the applied torques and the true state."""
-    rows = collision_table([
-        _PlantCollision(ev.link, ev.position, ev.force, ev.start, ev.end, ev.mapping)
-        for ev in events if isinstance(ev, Collision) and ev.mapping == 'paper'])
-    u_ext = np.zeros_like(applied)
-    if rows.shape[0]:
-        zero = np.zeros(2)
-        missing = 0
-        for i in range(t.shape[0]):
-            if not np.any((rows[:, 0] <= t[i]) & (t[i] < rows[:, 1])):
-                continue
-            if x is None or np.isnan(x[i, 0]):
-                u_ext[i] = np.nan
-                missing += 1
-                continue
-            mask = active_collisions(t[i], rows)
-            u_ext[i] = collision_force(x[i], zero, rows, mask, p)[1]
-        if missing:
-            notes.append(f'u_motor/u_ext: {missing} samples during a collision without '
-                         f'sim/state (NaN: the collision torque needs the true state)')
-    return applied - u_ext, u_ext
+    rows = perturbations_from_events(events).collision_rows
+    u_motor, u_ext, missing = split_applied_torque(applied, x, t, rows, p)
+    if missing:
+        notes.append(f'u_motor/u_ext: {missing} samples during a collision without '
+                     f'sim/state (NaN: the collision torque needs the true state)')
+    return u_motor, u_ext
 
 
 def series_from_bag(reader, namespace=None):

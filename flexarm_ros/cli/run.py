@@ -246,7 +246,8 @@ def main(argv=None):
     recording = result.graph.get('recording')
     if samples:
         settings = run_settings(scenario, args.integrator, overrides)
-        summary = summarize(series, sim.events, sim.dt, scenario.name, settings)
+        events = result.events if result.events is not None else sim.events
+        summary = summarize(series, events, sim.dt, scenario.name, settings)
         summary['status'] = result.status
         summary['error'] = result.error
         summary['graph'] = result.graph
@@ -256,7 +257,7 @@ def main(argv=None):
             sys.stdout.write(format_recording(recording) + '\n')
         sys.stdout.flush()
         try:
-            write_outputs(args, summary, series, scenario, sim.events,
+            write_outputs(args, summary, series, scenario, events,
                           lambda text: _note(args, text))
         except OSError as exc:
             _error(f'cannot write output: {exc}')

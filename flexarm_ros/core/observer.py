@@ -35,7 +35,9 @@ import numpy as np
 
 from ._jit import njit
 from .linalg import _cholesky_into, _cholesky_solve_into, _min_eig_sym8_inplace
-from .model import _accel_terms, _mass_terms, _solve_mass_terms, clamped_angles, outputs
+from .model import (_accel_terms, _clamped_angles_into, _mass_terms, _outputs_into,
+                    _solve_mass_terms, clamped_angles)
+from .params import params_record
 
 __all__ = [
     'DriftObserver',
@@ -539,6 +541,47 @@ class ObserverStepInfo:
                 f'lambda_min={self.lambda_min!r}, dls_used={self.dls_used!r})')
 
 
+@njit
+def _observer_record_workspace(field, kp, kd, rec):
+    """:func:`_observer_workspace` for the parameters as a record array (:func:`params_record`)."""
+    return _observer_workspace(field, kp, kd, rec[0])
+
+
+@njit
+def _observer_record_step(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, rec, ws, xn,
+                          out):
+    """
+    One step of :class:`DriftObserver`: checks, innovation, RK4 step and clamped angles.
+
+    ``rec`` is the :func:`params_record` of the model; ``ws`` the workspace
+    of :func:`_observer_workspace`. Writes ``xhat_next`` into ``xn`` and into
+    ``out`` (7,) the innovation ``y - h(xhat)`` and the clamped angles and
+    rates of ``xhat_next``. Returns ``(status, lambda_min, dls_used)``:
+    status 0, or 1 for a non-finite input and 2 for a non-finite estimate
+    (then ``xn`` is not to be used). The arithmetic is that of
+    :func:`observer_step`, to the bit.
+    """
+    for i in range(3):
+        if not math.isfinite(y[i]):
+            return 1, math.nan, False
+    for i in range(2):
+        if not math.isfinite(u[i]):
+            return 1, math.nan, False
+    for i in range(4):
+        if not math.isfinite(ref[i]):
+            return 1, math.nan, False
+    p = rec[0]
+    _outputs_into(xh, p, out[:3])
+    for i in range(3):
+        out[i] = y[i] - out[i]
+    lam, dls = _observer_step_ws(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p, ws, xn)
+    for i in range(8):
+        if not math.isfinite(xn[i]):
+            return 2, lam, dls
+    _clamped_angles_into(xn, p, out[3:7])
+    return 0, lam, dls
+
+
 class DriftObserver:
     """
     Stateful observer (15) with explicit steps, for the nodes and for scripting.
@@ -558,6 +601,13 @@ class DriftObserver:
     xhat0 : sequence of 8 floats, optional
         Initial estimate (default zero, as in the paper).
 
+    Notes
+    -----
+    A step is one compiled call (:func:`_observer_record_step`) on work
+    arrays kept between steps, rebuilt when ``field``, ``kp`` or ``kd`` are
+    assigned (not when modified in place): about a third of the cost of
+    separate calls with the model as a named tuple.
+
     """
 
     def __init__(self, params, field='open_loop', gamma=(6.0, 11.0, 6.0, 3.0, 2.0),
@@ -565,6 +615,7 @@ class DriftObserver:
         if field not in FIELDS:
             raise ValueError(f'field: expected one of {sorted(FIELDS)}, got {field!r}')
         self.p = params
+        self._rec = params_record(params)
         self.field = field
         self.gamma = _finite(gamma, 5, 'gamma')
         self.kp = _finite(kp, 2, 'kp')
@@ -574,17 +625,37 @@ class DriftObserver:
                 raise ValueError(f'{name}: must be a finite number > 0, got {val!r}')
         self.eta = float(eta)
         self.sigma = float(sigma)
+        self._ws_key = None
+        self._ws = None
+        self._out = np.empty(7)
         self.reset(xhat0)
 
     def reset(self, xhat0=None):
         """Restart from ``xhat0`` (default zero)."""
         self.xhat = np.zeros(8) if xhat0 is None else _finite(xhat0, 8, 'xhat0')
         self.last = None
+        self._thc = None
 
     @property
     def clamped(self):
         """Estimated clamped angles and rates ``(th_c1, th_c2, dth_c1, dth_c2)``."""
-        return clamped_angles(self.xhat, self.p)
+        thc = self._thc
+        if thc is None or thc[0] is not self.xhat:
+            thc = self._thc = (self.xhat, clamped_angles(self.xhat, self.p))
+        return thc[1]
+
+    def _workspace(self):
+        """Return the field code; rebuild the work arrays when field, kp or kd were assigned."""
+        src = (self.field, self.kp, self.kd)
+        key = self._ws_key
+        if key is None or src[0] != key[0] or src[1] is not key[1] or src[2] is not key[2]:
+            field = FIELDS[self.field]
+            self._kp = np.ascontiguousarray(self.kp, dtype=float)
+            self._kd = np.ascontiguousarray(self.kd, dtype=float)
+            self._ws = _observer_record_workspace(field, self._kp, self._kd, self._rec)
+            self._field_code = field
+            self._ws_key = src
+        return self._field_code
 
     def step(self, y, u, ref, dt):
         """
@@ -593,17 +664,28 @@ class DriftObserver:
         Returns an :class:`ObserverStepInfo`. Raises ``ValueError`` on a
         non-finite or wrongly sized input, leaving the estimate unchanged.
         """
-        y = _finite(y, 3, 'y')
-        u = _finite(u, 2, 'u')
-        ref = _finite(ref, 4, 'ref')
-        innovation = y - outputs(self.xhat, self.p)
-        xn, lam, dls = observer_step(
-            self.xhat, y, u, ref, float(dt), FIELDS[self.field], self.gamma, self.eta,
-            self.sigma, self.kp, self.kd, self.p)
-        if not np.all(np.isfinite(xn)):
+        y_arr = np.asarray(y, dtype=float)
+        u_arr = np.asarray(u, dtype=float)
+        ref_arr = np.asarray(ref, dtype=float)
+        if y_arr.shape != (3,) or u_arr.shape != (2,) or ref_arr.shape != (4,):
+            _finite(y, 3, 'y')
+            _finite(u, 2, 'u')
+            _finite(ref, 4, 'ref')
+        field = self._workspace()
+        xn = np.empty(8)
+        out = self._out
+        status, lam, dls = _observer_record_step(
+            self.xhat, y_arr, u_arr, ref_arr, float(dt), field, self.gamma, self.eta,
+            self.sigma, self._kp, self._kd, self._rec, self._ws, xn, out)
+        if status == 1:
+            _finite(y, 3, 'y')
+            _finite(u, 2, 'u')
+            _finite(ref, 4, 'ref')
+        if status == 2:
             raise FloatingPointError('observer estimate became non-finite; estimate kept')
         self.xhat = xn
-        self.last = ObserverStepInfo(innovation, float(lam), bool(dls))
+        self._thc = (xn, out[3:7].copy())
+        self.last = ObserverStepInfo(out[:3].copy(), float(lam), bool(dls))
         return self.last
 
 

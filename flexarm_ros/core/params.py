@@ -12,9 +12,11 @@ from collections import namedtuple
 import math
 import os
 
+import numpy as np
 import yaml
 
 __all__ = [
+    'PARAMS_DTYPE',
     'CONFIG_DIR',
     'DEFAULT_CONFIG',
     'FlexarmParams',
@@ -22,6 +24,7 @@ __all__ = [
     'ParameterError',
     'load_config',
     'model_params',
+    'params_record',
 ]
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
@@ -69,6 +72,24 @@ FlexarmParams = namedtuple('FlexarmParams', [
     'dphi10', 'dphi20', 'phi1e', 'phi2e',
     'k1', 'k2', 'd1', 'd2',
 ])
+
+
+#: numpy dtype of :func:`params_record`: one float64 field per :class:`FlexarmParams` field.
+PARAMS_DTYPE = np.dtype([(name, np.float64) for name in FlexarmParams._fields])
+
+
+def params_record(p):
+    """
+    Return ``p`` as a one-element structured array of :data:`PARAMS_DTYPE`.
+
+    The kernels read ``p.l1`` and the other fields alike from a
+    :class:`FlexarmParams` and from ``record[0]``. Passing a named tuple to a
+    compiled function costs about 25 us of type inference per call; an array
+    is recognized in well under one, so the per-sample calls of the nodes
+    (:meth:`DriftObserver.step <flexarm_ros.core.observer.DriftObserver.step>`,
+    :meth:`Plant.step <flexarm_ros.core.plant.Plant.step>`) pass this record.
+    """
+    return np.array([tuple(float(v) for v in p)], dtype=PARAMS_DTYPE)
 
 
 def load_config(path=None):

@@ -33,6 +33,8 @@ from ._jit import njit
 from .model import clamped_angles, generalized_input, point_jacobian, rigid_point_jacobian
 
 __all__ = [
+    'perturbations_from_events',
+    'split_applied_torque',
     'COLLISION_PRESETS',
     'Collision',
     'FAULT_MODES',
@@ -232,3 +234,74 @@ class PerturbationSet:
     def reset(self):
         """Forget recorded stuck torques."""
         self.fault_rows = fault_table(self.faults)
+
+
+def split_applied_torque(applied, x, t, rows, p):
+    """
+    Split the applied joint torques into the motors' part and the paper-mapped collisions'.
+
+    ``sim/applied_torque`` carries ``u_motor + u_ext``; ``u_ext`` is the
+    paper-mapped collision torque at the true state, recomputed here.
+
+    Parameters
+    ----------
+    applied : numpy.ndarray, shape (n, 2)
+        Applied torques (NaN where missing).
+    x : numpy.ndarray, shape (n, 8), or None
+        True states (NaN where missing).
+    t : numpy.ndarray, shape (n,)
+        Sample times [s].
+    rows : numpy.ndarray
+        Collision table (:func:`collision_table`) of the run's events.
+    p : FlexarmParams
+
+    Returns
+    -------
+    tuple
+        ``(u_motor, u_ext, missing)``: (n, 2) arrays and the number of
+        samples during a collision without a true state (NaN there).
+
+    """
+    applied = np.asarray(applied, dtype=float)
+    u_ext = np.zeros_like(applied)
+    missing = 0
+    if rows.shape[0]:
+        zero = np.zeros(2)
+        for i in range(t.shape[0]):
+            if not np.any((rows[:, 0] <= t[i]) & (t[i] < rows[:, 1])):
+                continue
+            if x is None or np.isnan(x[i, 0]):
+                u_ext[i] = np.nan
+                missing += 1
+                continue
+            mask = active_collisions(t[i], rows)
+            u_ext[i] = collision_force(x[i], zero, rows, mask, p)[1]
+    return applied - u_ext, u_ext, missing
+
+
+def perturbations_from_events(events):
+    """
+    Build the :class:`PerturbationSet` of scenario events.
+
+    Parameters
+    ----------
+    events : iterable
+        :class:`~flexarm_ros.core.scenario.ActuatorFault` (``motor``, ``mode``,
+        ``efficiency``, ``bias``) and
+        :class:`~flexarm_ros.core.scenario.Collision` (``link``, ``position``,
+        ``force``, ``mapping``) objects, each with ``start`` and ``end``.
+
+    Returns
+    -------
+    PerturbationSet
+
+    """
+    faults, collisions = [], []
+    for ev in events:
+        if hasattr(ev, 'motor'):
+            faults.append(Fault(ev.motor, ev.mode, ev.start, ev.end, efficiency=ev.efficiency,
+                                bias=ev.bias))
+        else:
+            collisions.append(Collision(ev.link, ev.position, ev.force, ev.start, ev.end,
+                                        ev.mapping))
+    return PerturbationSet(faults, collisions)

@@ -14,9 +14,10 @@ import numpy as np
 from ._jit import njit
 from .integrators import INTEGRATORS
 from .model import _accel_terms, _mass_terms, plant_rhs
+from .params import params_record
 from .perturbations import (_apply_faults_inplace, active_collisions, collision_force,
                             PerturbationSet)
-from .sensors import _saturate_inplace, sense, SensorModel
+from .sensors import _saturate_inplace, _sense_into, SensorModel
 
 __all__ = ['Plant', 'PlantStepResult', 'perturbed_rhs', 'plant_step']
 
@@ -154,6 +155,32 @@ class PlantStepResult:
         self.u_ext = u_ext
 
 
+@njit
+def _plant_record_step(x, u_cmd, t, dt, faults, collisions, torque_limit, integrator, rec, ks,
+                       xn, u_motor, u_ext):
+    """
+    :func:`_plant_step_into` for the model as a record (:func:`params_record`).
+
+    Returns 0, 1 for a non-finite command, 2 when the next state is not
+    finite (``xn`` is then not to be used).
+    """
+    for i in range(2):
+        if not math.isfinite(u_cmd[i]):
+            return 1
+    _plant_step_into(x, u_cmd, t, dt, faults, collisions, torque_limit, integrator, rec[0], ks,
+                     xn, u_motor, u_ext)
+    for i in range(8):
+        if not math.isfinite(xn[i]):
+            return 2
+    return 0
+
+
+@njit
+def _sense_record(x, tip_noise, cpr, rec, y):
+    """:func:`~flexarm_ros.core.sensors.sense` into ``y`` (3,), the model as a record."""
+    _sense_into(x, tip_noise, cpr, rec[0], y)
+
+
 class Plant:
     """
     The Flexarm hardware emulator's physics, for the plant node and scripts.
@@ -169,6 +196,13 @@ class Plant:
     perturbations : PerturbationSet, optional
     integrator : {'rk4', 'euler'}
 
+    Notes
+    -----
+    :meth:`step` and :meth:`measure` are one compiled call each on work
+    arrays kept between steps, with the model passed as a record array
+    (:func:`~flexarm_ros.core.params.params_record`); the arithmetic is that
+    of :func:`plant_step` and :func:`~flexarm_ros.core.sensors.sense`.
+
     """
 
     def __init__(self, params, x0, dt=1e-3, sensors=None, perturbations=None,
@@ -179,6 +213,7 @@ class Plant:
         if not np.isfinite(dt) or dt <= 0.0:
             raise ValueError(f'dt: must be a finite step > 0 [s], got {dt!r}')
         self.p = params
+        self._rec = params_record(params)
         self.dt = float(dt)
         self.integrator = integrator
         self.sensors = SensorModel() if sensors is None else sensors
@@ -189,10 +224,15 @@ class Plant:
         self.x = x0.copy()
         self.t = 0.0
         self.k = 0
+        self._ks = np.empty((5, 8))
 
     def measure(self):
         """Sample the sensors at the current state: ``(th_c1, th_c2, y_tip)``."""
-        return sense(self.x, float(self.sensors.noise(1)[0]), self.sensors.encoder_cpr, self.p)
+        sensors = self.sensors
+        noise = float(sensors.noise(1)[0]) if sensors.tip_noise_std != 0.0 else 0.0
+        y = np.empty(3)
+        _sense_record(self.x, noise, sensors.encoder_cpr, self._rec, y)
+        return y
 
     def step(self, u_cmd):
         """
@@ -203,13 +243,19 @@ class Plant:
         is unchanged in both cases.
         """
         u = np.asarray(u_cmd, dtype=float)
-        if u.shape != (2,) or not np.all(np.isfinite(u)):
+        if u.shape != (2,):
             raise ValueError(f'torque command: expected 2 finite numbers, got {u_cmd!r}')
         rows = self.perturbations.fault_rows.copy()
-        xn, u_motor, u_ext = plant_step(
+        xn = np.empty(8)
+        u_motor = np.empty(2)
+        u_ext = np.empty(2)
+        status = _plant_record_step(
             self.x, u, self.t, self.dt, rows, self.perturbations.collision_rows,
-            self.sensors.torque_limit, INTEGRATORS[self.integrator], self.p)
-        if not np.all(np.isfinite(xn)):
+            np.asarray(self.sensors.torque_limit, dtype=float), INTEGRATORS[self.integrator],
+            self._rec, self._ks, xn, u_motor, u_ext)
+        if status == 1:
+            raise ValueError(f'torque command: expected 2 finite numbers, got {u_cmd!r}')
+        if status == 2:
             raise FloatingPointError('plant state would become non-finite; step refused')
         self.perturbations.fault_rows = rows
         self.x = xn

@@ -25,7 +25,7 @@ from .integrators import INTEGRATORS
 from .model import _clamped_angles_into
 from .monitor import Monitor, monitor_epsilon, monitor_update
 from .observer import _observer_step_ws, _observer_workspace, FIELDS
-from .perturbations import Collision, Fault, PerturbationSet
+from .perturbations import perturbations_from_events, PerturbationSet
 from .plant import _plant_step_into
 from .sensors import _sense_into, SensorModel
 
@@ -169,17 +169,9 @@ class Simulation:
                               torque_limit=tuple(sc.torque_limit),
                               command_timeout=sc.command_timeout, seed=sc.seed)
         sensors.profile = sc.profile
-        faults, collisions = [], []
-        for ev in scenario.events:
-            if type(ev).__name__ == 'ActuatorFault':
-                faults.append(Fault(ev.motor, ev.mode, ev.start, ev.end,
-                                    efficiency=ev.efficiency, bias=ev.bias))
-            else:
-                collisions.append(Collision(ev.link, ev.position, ev.force, ev.start, ev.end,
-                                            ev.mapping))
         return cls(scenario.model, scenario.x0, scenario.xhat0, scenario.duration, scenario.dt,
-                   controller, observer, monitor, sensors, PerturbationSet(faults, collisions),
-                   integrator, scenario.name)
+                   controller, observer, monitor, sensors,
+                   perturbations_from_events(scenario.events), integrator, scenario.name)
 
     @property
     def events(self):

@@ -1,9 +1,8 @@
 """
-What the nodes of the suite share: topics, QoS, stamps, messages and parameters.
+What the nodes of the suite share: parameters, the base node and the executables' main loop.
 
-Time stamps are integer nanoseconds of simulated time: the sample ``k`` of a
-run with step ``dt`` is stamped ``round(k dt 1e9)`` ns (:func:`stamp_ns`), and
-every node recovers its time with :func:`time_from_stamp`. Parameters are
+Topics, QoS, stamps, byte layouts and statuses are the graph contract's
+(:mod:`flexarm_ros.contract`, re-exported here for the nodes). Parameters are
 declared from :class:`ParamSpec` lists whose defaults come from the core
 (``flexarm_ros.core.params.load_config()``), so that the shared file
 ``config/flexarm.yaml`` loads into any node with ``--params-file``.
@@ -12,17 +11,13 @@ declared from :class:`ParamSpec` lists whose defaults come from the core
 node.
 """
 
-import array
-import hashlib
 import inspect
 import json
 import math
 import os
 import sys
-import tempfile
 
-from builtin_interfaces.msg import Time
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, SetParametersResult)
@@ -34,17 +29,23 @@ from rclpy.executors import (
 from rclpy.logging import get_logger
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (
-    DurabilityPolicy, HistoryPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy)
 from rclpy.utilities import remove_ros_args
-from sensor_msgs.msg import JointState
 import yaml
 
+from flexarm_ros.contract.dds import DDS_PROFILE_ENV, DDS_PROFILE_XML, use_dds_profile
+from flexarm_ros.contract.diagnostics import diagnostic_array
+from flexarm_ros.contract.messages import joint_state, joint_values, JointStateMessage
+from flexarm_ros.contract.stamps import (
+    index_from_ns, ns_from_stamp, stamp_from_ns, stamp_ns, time_from_ns, time_from_stamp)
+from flexarm_ros.contract.topics import (
+    CLOCK_QOS, COMMAND_PUB_QOS, COMMAND_QOS, DEEP_SENSOR_QOS, DIAGNOSTICS_QOS, EVENTS_QOS,
+    JOINTS, NAMESPACE, ros_namespace, SENSOR_QOS, STATE_NAMES, TIP_NAME, Topics)
 from flexarm_ros.core.observer import FIELDS
 from flexarm_ros.core.params import load_config, MODEL_KEYS, model_params
 from flexarm_ros.core.scenario import (
     DEFAULT_DT, DT_RANGE, MAX_DURATION, PAPER_REFERENCE, scenario_from_dict)
 from flexarm_ros.core.simulator import Simulation
+from flexarm_ros.nodes import signals
 
 __all__ = [
     'CLOCK_QOS',
@@ -52,6 +53,7 @@ __all__ = [
     'COMMAND_QOS',
     'DDS_PROFILE_ENV',
     'DDS_PROFILE_XML',
+    'DEEP_SENSOR_QOS',
     'DEFAULT_NODE_EXECUTOR',
     'DIAGNOSTICS_QOS',
     'EVENTS_QOS',
@@ -96,362 +98,17 @@ __all__ = [
     'write_params_file',
 ]
 
-#: Default namespace of every node (``--ros-args -r __ns:=/arm2`` overrides it).
-NAMESPACE = 'flexarm'
-#: Node names, also the keys of :func:`scenario_parameters`.
-NODE_NAMES = ('plant', 'observer', 'controller', 'monitor')
-#: Joint names of the encoders, the torques and the reference.
-JOINTS = ('joint1', 'joint2')
-#: Names of the generalized coordinates in ``sim/state`` and ``estimated_state``.
-STATE_NAMES = ('joint1', 'joint2', 'mode1', 'mode2')
-#: Name of the single entry of ``tip_deflection/stamped``.
-TIP_NAME = 'tip'
-
-NS_PER_S = 1_000_000_000
-_isfinite = math.isfinite
-
-
-class Topics:
-    """Topic names: relative to the node namespace except ``/clock`` and ``/diagnostics``."""
-
-    ENCODERS = 'encoders'
-    TIP_DEFLECTION = 'tip_deflection'
-    TIP_DEFLECTION_STAMPED = 'tip_deflection/stamped'
-    TORQUE_COMMAND = 'torque_command'
-    REFERENCE = 'reference'
-    ESTIMATED_STATE = 'estimated_state'
-    ESTIMATED_ENCODERS = 'estimated_encoders'
-    EPSILON = 'monitor/epsilon'
-    FLAG = 'monitor/flag'
-    SIM_STATE = 'sim/state'
-    APPLIED_TORQUE = 'sim/applied_torque'
-    EVENTS = 'sim/events'
-    #: epsilon and flag with the stamp of the sample they answer (JointState,
-    #: names ``epsilon``, ``flag``; position = [epsilon, flag]).
-    MONITOR_STAMPED = 'monitor/stamped'
-    CLOCK = '/clock'
-    DIAGNOSTICS = '/diagnostics'
-
-
-#: Sensor streams (encoders, tip, estimates, true state): best effort, keep last 5.
-SENSOR_QOS = qos_profile_sensor_data
-#: Commands, reference, monitor outputs and ``sim/applied_torque``: reliable, keep last 10.
-COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
-                         reliability=ReliabilityPolicy.RELIABLE,
-                         durability=DurabilityPolicy.VOLATILE)
-#: ``/clock``: reliable, keep last 1 (only the newest time matters; a reliable
-#: writer also serves the best-effort clock subscription of rclpy's TimeSource).
-CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                       reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE)
-#: What the publishers of the reliable streams (``torque_command``, ``reference``,
-#: ``sim/applied_torque``, the monitor's outputs) offer: COMMAND_QOS with a keep
-#: last 1000 writer history. The depth is not part of QoS matching; a reliable
-#: writer keeps a sample for a reader only while it is among its last ``depth``,
-#: so with 10 a recorder or collector lagging by more than 10 steps lost
-#: reliable samples once the loop ran faster than it (seen in processes mode).
-COMMAND_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                             reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.VOLATILE)
-#: ``/diagnostics``: reliable, keep last 10 (the usual diagnostics profile).
-DIAGNOSTICS_QOS = COMMAND_QOS
-#: ``sim/events``: reliable, transient local (late joiners get the history), keep last 1000.
-EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                        reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
-# ----------------------------------------------------------------------------
-# Fast DDS transport.
-
-#: Environment variable of :func:`use_dds_profile`: ``0`` turns the profile off,
-#: a path uses that Fast DDS XML file instead.
-DDS_PROFILE_ENV = 'FLEXARM_DDS_PROFILE'
-#: Fast DDS participant profile of the suite: the builtin transports (shared
-#: memory and UDPv4) with a larger shared-memory segment and port queue. With
-#: the defaults (512 kB, 512 descriptors) a process that falls behind the
-#: graph for some tens of milliseconds (the collector of ``flexarm-run`` on a
-#: loaded machine) overflows its port queue: Fast DDS drops best-effort
-#: samples for every reader of the writer and loses reliable ones that have
-#: left the writer's keep-last history (``bench/bench_graph.py`` notes).
-DDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor>
-      <transport_id>flexarm_shm</transport_id>
-      <type>SHM</type>
-      <segment_size>4194304</segment_size>
-      <port_queue_capacity>8192</port_queue_capacity>
-    </transport_descriptor>
-    <transport_descriptor>
-      <transport_id>flexarm_udp</transport_id>
-      <type>UDPv4</type>
-    </transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="flexarm" is_default_profile="true">
-    <rtps>
-      <userTransports>
-        <transport_id>flexarm_shm</transport_id>
-        <transport_id>flexarm_udp</transport_id>
-      </userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports>
-    </rtps>
-  </participant>
-</profiles>
-"""
-_PROFILE_VARS = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
-
-
-def use_dds_profile(environ=None):
-    """
-    Point Fast DDS at :data:`DDS_PROFILE_XML` unless told otherwise.
-
-    Sets ``FASTRTPS_DEFAULT_PROFILES_FILE`` in ``environ`` (before any rclpy
-    context exists, it applies to this process; child processes inherit it)
-    to a copy of :data:`DDS_PROFILE_XML` in the temporary directory. Nothing
-    changes when a profile file is already set, when ``RMW_IMPLEMENTATION``
-    names another middleware, or when :data:`DDS_PROFILE_ENV` is ``0``.
-
-    Parameters
-    ----------
-    environ : dict, optional
-        Default ``os.environ``.
-
-    Returns
-    -------
-    str or None
-        The profile file in use, None when none is set.
-
-    """
-    environ = os.environ if environ is None else environ
-    for var in _PROFILE_VARS:
-        if environ.get(var):
-            return environ[var]
-    choice = environ.get(DDS_PROFILE_ENV, '').strip()
-    if choice == '0' or environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') not in (
-            '', 'rmw_fastrtps_cpp', 'rmw_fastrtps_dynamic_cpp'):
-        return None
-    if choice:
-        path = choice
-    else:
-        digest = hashlib.sha1(DDS_PROFILE_XML.encode()).hexdigest()[:12]
-        path = os.path.join(tempfile.gettempdir(), f'flexarm_fastdds_{digest}.xml')
-        if not os.path.isfile(path):
-            tmp = f'{path}.{os.getpid()}'
-            with open(tmp, 'w', encoding='utf-8') as stream:
-                stream.write(DDS_PROFILE_XML)
-            os.replace(tmp, path)
-    environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path
-    return path
-
-
-# Every process that imports the suite (nodes, orchestrator, tests) gets the
-# profile before it creates its first participant.
+# Every process that imports the node layer (nodes, orchestrator, tests) gets the
+# suite's Fast DDS profile before it creates its first participant.
 use_dds_profile()
 
-
-# ----------------------------------------------------------------------------
-# Stamps.
-
-def ros_namespace(namespace, what='--namespace', error=ValueError):
-    """
-    Return ``'/a/b'`` for ``'a/b'``, ``'/a/b'`` or ``'/a/b/'``.
-
-    Parameters
-    ----------
-    namespace : str
-        The namespace (not the root).
-    what : str
-        How to name it in an error.
-    error : type
-        Exception class raised (a ValueError subclass).
-
-    Raises
-    ------
-    ValueError
-        ``error``, if it is empty or not a valid ROS namespace.
-
-    """
-    text = str(namespace).strip().strip('/')
-    if not text:
-        raise error(f'{what}: expected a non-empty namespace, got {namespace!r}')
-    for part in text.split('/'):
-        if not part or not (part[0].isalpha() or part[0] == '_') \
-                or not all(c.isalnum() or c == '_' for c in part):
-            raise error(f'{what}: {namespace!r} is not a valid ROS namespace (letters, '
-                        f'digits and _ per part, not starting with a digit)')
-    return '/' + text
-
-
-def stamp_ns(k, dt):
-    """Integer nanoseconds of sample ``k`` for the step ``dt`` [s]: ``round(k dt 1e9)``."""
-    return int(round(k * dt * 1e9))
-
-
-def stamp_from_ns(ns):
-    """Return the ``builtin_interfaces/Time`` of ``ns`` integer nanoseconds."""
-    ns = int(ns)
-    return Time(sec=ns // NS_PER_S, nanosec=ns % NS_PER_S)
-
-
-def ns_from_stamp(stamp):
-    """Integer nanoseconds of a ``builtin_interfaces/Time``."""
-    return int(stamp.sec) * NS_PER_S + int(stamp.nanosec)
-
-
-def time_from_ns(ns):
-    """Time [s] of integer nanoseconds (the nearest float)."""
-    return ns / 1e9
-
-
-def time_from_stamp(stamp):
-    """Time [s] of a ``builtin_interfaces/Time`` (the nearest float to its nanoseconds)."""
-    return time_from_ns(ns_from_stamp(stamp))
-
-
-def index_from_ns(ns, dt):
-    """Sample index ``k`` whose stamp is nearest to ``ns`` for the step ``dt`` [s]."""
-    return int(round(ns / (dt * 1e9)))
+#: Node names, also the keys of :func:`scenario_parameters`.
+NODE_NAMES = ('plant', 'observer', 'controller', 'monitor')
 
 
 def steady_clock():
     """Return a wall (steady) clock for timers that must not follow simulated time."""
     return Clock(clock_type=ClockType.STEADY_TIME)
-
-
-# ----------------------------------------------------------------------------
-# Messages.
-
-def joint_state(stamp, names, position=None, velocity=None, effort=None):
-    """
-    Build a ``sensor_msgs/JointState``.
-
-    Parameters
-    ----------
-    stamp : builtin_interfaces.msg.Time
-        ``header.stamp``.
-    names : sequence of str
-        ``name``.
-    position, velocity, effort : sequence of float, optional
-        The arrays; left empty when None.
-
-    Returns
-    -------
-    sensor_msgs.msg.JointState
-
-    """
-    msg = JointState()
-    msg.header.stamp = stamp
-    msg.name = list(names)
-    if position is not None:
-        msg.position = array.array('d', [float(v) for v in position])
-    if velocity is not None:
-        msg.velocity = array.array('d', [float(v) for v in velocity])
-    if effort is not None:
-        msg.effort = array.array('d', [float(v) for v in effort])
-    return msg
-
-
-def joint_values(msg, field, names=JOINTS):
-    """
-    Read one array of a ``JointState`` in the order of ``names``.
-
-    Parameters
-    ----------
-    msg : sensor_msgs.msg.JointState
-        The message.
-    field : {'position', 'velocity', 'effort'}
-        The array to read.
-    names : sequence of str
-        Expected joint names. The message may list them in any order, or give
-        no names at all (then the values are taken in the order of ``names``).
-
-    Returns
-    -------
-    numpy.ndarray, shape (len(names),)
-
-    Raises
-    ------
-    ValueError
-        On wrong or repeated names, a wrong number of values or a non-finite value.
-
-    """
-    values = getattr(msg, field)
-    count = len(names)
-    if len(values) != count:
-        raise ValueError(f'{field}: expected {count} values, got {len(values)}')
-    given = msg.name
-    # the per-sample hot path: names in order (or none), checked without numpy
-    if given and tuple(given) != tuple(names):
-        given = list(given)
-        if len(given) != count or sorted(given) != sorted(names):
-            raise ValueError(f'name: expected {list(names)} (any order), got {given}')
-        values = [values[given.index(name)] for name in names]
-    for value in values:
-        if not _isfinite(value):
-            raise ValueError(f'{field}: values must be finite, got '
-                             f'{np.array(values, dtype=float).tolist()}')
-    return np.array(values, dtype=float)
-
-
-class JointStateMessage:
-    """
-    One ``sensor_msgs/JointState`` kept by a publisher and refilled for every sample.
-
-    Building a message runs the generated Python constructors (JointState,
-    Header, Time: about 10 us per message); refilling the stamp and the
-    arrays of a kept one in place takes well under a microsecond. rclpy
-    serializes the message when it is published, so it can be refilled right
-    after.
-
-    Parameters
-    ----------
-    names : sequence of str
-        ``name``, fixed.
-    position, velocity, effort : int
-        Lengths of the arrays (0 leaves one empty).
-
-    """
-
-    __slots__ = ('msg', '_stamp', '_position', '_velocity', '_effort')
-
-    def __init__(self, names, position=0, velocity=0, effort=0):
-        msg = JointState()
-        msg.name = list(names)
-        msg.position = array.array('d', bytes(8 * position))
-        msg.velocity = array.array('d', bytes(8 * velocity))
-        msg.effort = array.array('d', bytes(8 * effort))
-        self.msg = msg
-        self._stamp = msg.header.stamp
-        self._position = msg.position
-        self._velocity = msg.velocity
-        self._effort = msg.effort
-
-    def fill(self, ns, position=(), velocity=(), effort=()):
-        """
-        Set the stamp and the values; return the message.
-
-        Parameters
-        ----------
-        ns : int
-            ``header.stamp`` in integer nanoseconds.
-        position, velocity, effort : sequence of float
-            The values, as many as the lengths given to the constructor (the
-            first ones are set; omitted arrays keep their values).
-
-        Returns
-        -------
-        sensor_msgs.msg.JointState
-
-        """
-        stamp = self._stamp
-        stamp.sec = ns // NS_PER_S
-        stamp.nanosec = ns % NS_PER_S
-        for out, values in ((self._position, position), (self._velocity, velocity),
-                            (self._effort, effort)):
-            for i, value in enumerate(values):
-                out[i] = value
-        return self.msg
 
 
 # ----------------------------------------------------------------------------
@@ -920,13 +577,18 @@ def reference_defaults(config=None):
 
 class FlexarmNode(Node):
     """
-    A node of the suite: namespace, sim time, declared parameters and diagnostics.
+    A node of the suite: namespace, declared parameters and diagnostics.
 
     Parameters
     ----------
     node_name : str
     component : str
         Suffix of the node's diagnostic status name.
+    sim_time : bool
+        Default of ``use_sim_time``. The loop nodes (plant, observer,
+        controller, monitor) take their time from the stamps of their inputs
+        and default to False, so that they do not subscribe to ``/clock``
+        (a 1 kHz stream); the injector and the recorder default to True.
     **kwargs
         Passed to ``rclpy.node.Node`` (``context``, ``cli_args``,
         ``parameter_overrides``, ``namespace``...); the namespace defaults to
@@ -934,8 +596,8 @@ class FlexarmNode(Node):
 
     Notes
     -----
-    ``use_sim_time`` is set True unless it was given as an override (on the
-    command line, in a parameter file or in ``parameter_overrides``).
+    ``use_sim_time`` given as an override (on the command line, in a
+    parameter file or in ``parameter_overrides``) wins over ``sim_time``.
     Subclasses declare their parameters with :meth:`declare_specs`, build
     their state, then call :meth:`enable_parameter_validation`; live changes
     are checked by each :class:`ParamSpec`, then by :meth:`validate_parameters`
@@ -944,11 +606,11 @@ class FlexarmNode(Node):
 
     """
 
-    def __init__(self, node_name, component, **kwargs):
+    def __init__(self, node_name, component, sim_time=True, **kwargs):
         kwargs.setdefault('namespace', NAMESPACE)
         super().__init__(node_name, **kwargs)
         overrides = getattr(self, '_parameter_overrides', {})
-        if 'use_sim_time' not in overrides:
+        if 'use_sim_time' not in overrides and sim_time:
             self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
         self.param_specs = {}
         self.param_values = {}
@@ -1042,25 +704,15 @@ class FlexarmNode(Node):
         values : dict
             Key-values of the status (formatted with ``str``, floats with 6
             significant digits).
-        stamp : builtin_interfaces.msg.Time, optional
-            Sim time of the sample the status describes; default the node clock.
+        stamp : int or builtin_interfaces.msg.Time, optional
+            Sim time of the sample the status describes ([ns] or a Time);
+            default the node clock.
 
         """
-        status = DiagnosticStatus(level=level, name=self.status_name, message=message,
-                                  hardware_id=self.hardware_id)
-        status.values = [KeyValue(key=str(k), value=_kv(v)) for k, v in values.items()]
-        msg = DiagnosticArray()
-        msg.header.stamp = stamp if stamp is not None else self.get_clock().now().to_msg()
-        msg.status = [status]
-        self.diagnostics_publisher.publish(msg)
-
-
-def _kv(value):
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, (float, np.floating)):
-        return f'{float(value):.6g}'
-    return str(value)
+        if stamp is None:
+            stamp = self.get_clock().now().to_msg()
+        self.diagnostics_publisher.publish(diagnostic_array(
+            self.status_name, self.hardware_id, level, message, values, stamp))
 
 
 def check_model(values):
@@ -1246,7 +898,9 @@ def run(node_class, args=None):
 
     The node spins on the executor of :func:`node_executor_name` (default
     :data:`DEFAULT_NODE_EXECUTOR`) until SIGINT, SIGTERM or another shutdown
-    of the context; then it is destroyed and rclpy shut down.
+    of the context; then it is destroyed and rclpy shut down. A signal at any
+    moment, startup included, ends it cleanly with status 0
+    (:mod:`flexarm_ros.nodes.signals`).
 
     Parameters
     ----------
@@ -1259,34 +913,49 @@ def run(node_class, args=None):
     Returns
     -------
     int
-        0; 1 when the parameters were invalid (the reason is logged); 2 for
-        an unknown executor (nothing is started).
+        0 (also after SIGINT or SIGTERM); 1 when the parameters were invalid
+        (the reason is logged); 2 for an unknown executor (nothing is started).
 
     """
+    signals.install()
     argv = list(sys.argv if args is None else args)
     logger = get_logger(node_class.__name__)
-    try:
-        name = node_executor_name(remove_ros_args(argv))
-    except ValueError as exc:
-        logger.fatal(str(exc))
-        return 2
-    rclpy.init(args=argv)
     node = None
     executor = None
+    context = None
     status = 0
     try:
+        try:
+            name = node_executor_name(remove_ros_args(argv))
+        except ValueError as exc:
+            logger.fatal(str(exc))
+            return 2
+        rclpy.init(args=argv, context=rclpy.get_default_context())
+        context = rclpy.get_default_context()
         node = node_class()
         executor, _ = make_node_executor(name, node)
-        spin_until_shutdown(executor, node.context)
-    except (KeyboardInterrupt, ExternalShutdownException):
+        signals.set_phase('spinning')
+        if signals.received() is None:
+            spin_until_shutdown(executor, node.context)
+    except (signals.Interrupted, KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ValueError, ParameterException) as exc:
-        logger.fatal(f'invalid parameters: {exc}')
-        status = 1
+        if not _interrupted(context):
+            logger.fatal(f'invalid parameters: {exc}')
+            status = 1
+    except Exception:  # noqa: B902 -- a signal shut the context down under the constructor
+        if not _interrupted(context):
+            raise
     finally:
+        signals.set_phase('stopping')
         if executor is not None:
             executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
     return status
+
+
+def _interrupted(context):
+    """Whether a signal ended the startup (its handler ran, or rclpy's shut the context)."""
+    return signals.received() is not None or (context is not None and not context.ok())

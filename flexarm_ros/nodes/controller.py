@@ -4,21 +4,30 @@
 On every ``estimated_encoders`` message (stamped ``t_k``) it evaluates the
 reference at ``t_k`` and the PD law (17) on the estimated clamped angles and
 rates, and publishes ``torque_command`` then ``reference``, both stamped
-``t_k``. Gains and reference can be retuned live.
+``t_k``, as CDR bytes (:mod:`flexarm_ros.contract`; the estimate is taken
+raw). An estimate not newer than the last one answered (a duplicate, or one
+overtaken by a newer one) is counted stale and not answered; time going back
+by more than 1 s is a restarted stream and is answered. Gains and reference
+can be retuned live. Time comes from the stamps: the node needs no
+``/clock`` (``use_sim_time`` defaults to False).
 """
 
 from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 from sensor_msgs.msg import JointState
 
+from flexarm_ros.contract.codec import MessageError
+from flexarm_ros.contract.diagnostics import controller_status
+from flexarm_ros.contract.topics import COMMAND_PUB_QOS, LAYOUTS, SENSOR_QOS, Topics
 from flexarm_ros.core.controller import pd_law, PDController, Reference, REFERENCE_KINDS
 from flexarm_ros.nodes.common import (
-    COMMAND_PUB_QOS, controller_gain_specs, FlexarmNode, joint_values, JOINTS, JointStateMessage,
-    ns_from_stamp, ParamSpec, reference_defaults, run, SENSOR_QOS, time_from_ns, Topics)
+    controller_gain_specs, FlexarmNode, ParamSpec, reference_defaults, run)
 
 __all__ = ['ControllerNode', 'build_reference', 'main', 'reference_specs']
 
 _WARN_THROTTLE = 1.0
+#: An estimate this much older than the last one answered is a restarted stream [ns].
+_JUMP_BACK_NS = 1_000_000_000
 
 
 def reference_specs():
@@ -85,7 +94,7 @@ class ControllerNode(FlexarmNode):
     """
 
     def __init__(self, **kwargs):
-        super().__init__('controller', 'controller', **kwargs)
+        super().__init__('controller', 'controller', sim_time=False, **kwargs)
         self.declare_specs(controller_gain_specs() + reference_specs())
         self.controller = self._build_controller(self.param_values)
         self._warm_up()
@@ -94,12 +103,15 @@ class ControllerNode(FlexarmNode):
         self.reference_publisher = self.create_publisher(
             JointState, Topics.REFERENCE, COMMAND_PUB_QOS)
         self.create_subscription(JointState, Topics.ESTIMATED_ENCODERS,
-                                 self.estimated_encoders_callback, SENSOR_QOS)
-        # messages kept and refilled for every sample (no constructors per step)
-        self._torque_msg = JointStateMessage(JOINTS, effort=2)
-        self._reference_msg = JointStateMessage(JOINTS, position=2, velocity=2)
+                                 self.estimated_encoders_callback, SENSOR_QOS, raw=True)
+        self._estimate_layout = LAYOUTS[Topics.ESTIMATED_ENCODERS]
+        self._torque_layout = LAYOUTS[Topics.TORQUE_COMMAND]
+        self._reference_layout = LAYOUTS[Topics.REFERENCE]
+        self._thc = np.zeros(4)
         self.commands = 0
         self.rejected = 0
+        self.stale = 0
+        self._last_ns = None
         self._last_second = -1
         self._rejected_reported = 0
         self.enable_parameter_validation()
@@ -122,28 +134,32 @@ class ControllerNode(FlexarmNode):
         """Use the new gains and reference from the next sample on."""
         self.controller = self._build_controller(self.param_values)
 
-    def estimated_encoders_callback(self, msg):
+    def estimated_encoders_callback(self, data):
         """Step 3: ``u_k = pd_law(th_c_hat_k, ref(t_k))``; publish command, then reference."""
         try:
-            thc_hat = np.concatenate([joint_values(msg, 'position'),
-                                      joint_values(msg, 'velocity')])
-        except ValueError as exc:
+            ns, thc_hat = self._estimate_layout.decode(data)
+        except MessageError as exc:
             self.rejected += 1
             self.get_logger().warning(f'estimated_encoders message rejected: {exc}',
                                       throttle_duration_sec=_WARN_THROTTLE)
             return
-        stamp = msg.header.stamp
-        ns = ns_from_stamp(stamp)
+        last = self._last_ns
+        if last is not None and last - _JUMP_BACK_NS <= ns <= last:
+            self.stale += 1
+            return
+        self._last_ns = ns
+        thc = self._thc
+        thc[:] = thc_hat
         ctrl = self.controller
-        ref = ctrl.reference(time_from_ns(ns))
-        u = pd_law(thc_hat, ref, ctrl.kp, ctrl.kd)
-        self.torque_publisher.publish(self._torque_msg.fill(ns, effort=u))
-        self.reference_publisher.publish(self._reference_msg.fill(ns, ref[:2], ref[2:]))
+        ref = ctrl.reference(ns / 1e9)
+        u = pd_law(thc, ref, ctrl.kp, ctrl.kd)
+        self.torque_publisher.publish(self._torque_layout.encode(ns, u))
+        self.reference_publisher.publish(self._reference_layout.encode(ns, ref))
         self.commands += 1
         second = ns // 1_000_000_000
         if second != self._last_second:
             self._last_second = second
-            self._report(stamp)
+            self._report(ns)
 
     def _report(self, stamp):
         """Publish the controller status on ``/diagnostics`` (1 Hz of sim time)."""
@@ -152,13 +168,9 @@ class ControllerNode(FlexarmNode):
         else:
             level, message = DiagnosticStatus.OK, 'tracking'
         self._rejected_reported = self.rejected
-        self.publish_status(level, message, {
-            'commands': self.commands,
-            'rejected_estimates': self.rejected,
-            'reference_type': self.param_values['reference.type'],
-            'kp': [float(v) for v in self.controller.kp],
-            'kd': [float(v) for v in self.controller.kd],
-        }, stamp)
+        self.publish_status(level, message, controller_status(
+            self.commands, self.rejected, self.param_values['reference.type'],
+            self.controller.kp, self.controller.kd, self.stale), stamp)
 
 
 def main(args=None):

@@ -10,50 +10,46 @@ sample it answers), all reliable. The flag goes on ``/diagnostics`` at 1 Hz of
 sim time and whenever it changes: 1 is WARN (monitor not active), 2 OK, 3
 ERROR (anomaly detected).
 
-Both inputs are subscribed best effort (as the sensor streams are published)
+Both inputs are taken raw, best effort (as the sensor streams are published)
 with a deep history (:data:`INPUT_QOS`, keep last 1000), so that a monitor
-that falls behind catches up instead of losing samples.
+that falls behind catches up instead of losing samples; the monitor is off
+the loop's critical path (nothing waits for it).
 
 The monitor resets to flag 1 and re-arms (:meth:`MonitorNode.restart`) when
-the estimate stream restarts: a new ``estimated_encoders`` publisher matches
-after estimates have come in (a restarted observer; the subscription's
-matched event), or a sample is older than the last paired one by more than
-1 s (time restarted: a looping replay, a restarted plant). Each reset is
+the estimate stream restarts, confirmed by data and not by one message
+(:class:`~flexarm_ros.core.pairing.StreamGuard`): estimates from a new writer
+(publication sequence numbers that do not follow the running observer's: a
+restarted observer) or stamps more than 1 s from the running stream's (time
+restarted: a looping replay, a restarted plant), in either case for
+``restart_confirm`` samples in a row. A publisher that appears and sends
+nothing, or a stray message, changes nothing (a held sample is counted
+``unconfirmed_jumps`` when the running stream goes on). Each reset is
 logged, counted (``resets`` on ``/diagnostics``), and the next sample
 publishes flag 1.
 """
 
-from diagnostic_msgs.msg import DiagnosticStatus
-from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 
-from flexarm_ros.core.monitor import ACTIVE, ANOMALY, Monitor, NOT_ACTIVE
-from flexarm_ros.nodes.common import (
-    COMMAND_PUB_QOS, FlexarmNode, joint_state, joint_values, monitor_specs, ns_from_stamp, run,
-    stamp_from_ns, time_from_ns, Topics)
+from flexarm_ros.contract.codec import encode_float64, encode_uint8, MessageError
+from flexarm_ros.contract.diagnostics import FLAG_STATUS, monitor_status
+from flexarm_ros.contract.topics import (
+    COMMAND_PUB_QOS, DEEP_SENSOR_QOS, LAYOUTS, MONITOR_STAMPED_NAMES, Topics)
+from flexarm_ros.core.monitor import Monitor
+from flexarm_ros.core.pairing import HOLD, RESTART, StampBuffer, StreamGuard
+from flexarm_ros.nodes.common import FlexarmNode, monitor_specs, ParamSpec, run
 
 __all__ = ['FLAG_STATUS', 'INPUT_QOS', 'MonitorNode', 'STAMPED_NAMES', 'main']
 
-#: Diagnostic level and message of each flag value.
-FLAG_STATUS = {
-    NOT_ACTIVE: (DiagnosticStatus.WARN, 'monitor not active'),
-    ACTIVE: (DiagnosticStatus.OK, 'normal operation'),
-    ANOMALY: (DiagnosticStatus.ERROR, 'anomaly detected'),
-}
 #: ``encoders`` and ``estimated_encoders``: best effort like the sensor-data
 #: publishers (so that the QoS stays compatible), keep last 1000.
-INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                       reliability=ReliabilityPolicy.BEST_EFFORT,
-                       durability=DurabilityPolicy.VOLATILE)
+INPUT_QOS = DEEP_SENSOR_QOS
 #: Joint names of ``monitor/stamped`` (position = [epsilon, flag]).
-STAMPED_NAMES = ('epsilon', 'flag')
-#: A sample this much older than the last one means the clock restarted [ns].
-_JUMP_BACK_NS = 1_000_000_000
+STAMPED_NAMES = MONITOR_STAMPED_NAMES
 #: Unpaired samples kept per topic.
 _MAX_PENDING = 1000
 _WARN_THROTTLE = 1.0
+_MEAS, _EST = 'measured', 'estimated'
 
 
 class MonitorNode(FlexarmNode):
@@ -68,8 +64,13 @@ class MonitorNode(FlexarmNode):
     """
 
     def __init__(self, **kwargs):
-        super().__init__('monitor', 'anomaly monitor', **kwargs)
-        self.declare_specs(monitor_specs())
+        super().__init__('monitor', 'anomaly monitor', sim_time=False, **kwargs)
+        self.declare_specs(monitor_specs() + [
+            ParamSpec('restart_confirm', 20,
+                      'Samples in a row from a new estimate writer, or more than 1 s from '
+                      'the running stamps, that confirm a restarted stream (reset to flag 1)',
+                      lo=1, hi=100_000),
+        ])
         values = self.param_values
         self.monitor = Monitor(values['monitor.threshold'], values['monitor.dwell'])
         Monitor(values['monitor.threshold'], values['monitor.dwell']).update(
@@ -78,25 +79,30 @@ class MonitorNode(FlexarmNode):
         self.flag_publisher = self.create_publisher(UInt8, Topics.FLAG, COMMAND_PUB_QOS)
         self.stamped_publisher = self.create_publisher(
             JointState, Topics.MONITOR_STAMPED, COMMAND_PUB_QOS)
+        self._measured_layout = LAYOUTS[Topics.ENCODERS]
+        self._estimated_layout = LAYOUTS[Topics.ESTIMATED_ENCODERS]
+        self._stamped_layout = LAYOUTS[Topics.MONITOR_STAMPED]
         self.encoders_subscription = self.create_subscription(
-            JointState, Topics.ENCODERS, self.encoders_callback, INPUT_QOS)
+            JointState, Topics.ENCODERS, self.encoders_callback, INPUT_QOS, raw=True)
         self.estimated_subscription = self.create_subscription(
             JointState, Topics.ESTIMATED_ENCODERS, self.estimated_encoders_callback, INPUT_QOS,
-            event_callbacks=SubscriptionEventCallbacks(matched=self.estimates_matched_callback))
+            raw=True)
+        confirm = values['restart_confirm']
+        self.stream_guards = {_MEAS: StreamGuard(confirm=confirm), _EST: StreamGuard(confirm=confirm)}
+        self.buffer = StampBuffer((_MEAS, _EST), _MAX_PENDING)
         self.samples = 0
         self.rejected = 0
         self.stale = 0
         self.resets = 0
-        #: ``estimated_encoders`` publishers matched so far (the matched event's total).
-        self.estimate_publishers = 0
-        #: Estimates stored since the monitor was (re)armed.
-        self.estimates_since_reset = 0
-        self._measured = {}
-        self._estimated = {}
         self._last_ns = None
         self._last_second = -1
         self._last_flag = None
         self.enable_parameter_validation()
+
+    @property
+    def unconfirmed_jumps(self):
+        """Samples held as a possible restart and dropped (stray messages, idle writers)."""
+        return sum(guard.unconfirmed for guard in self.stream_guards.values())
 
     def validate_parameters(self, values, changed):
         """Refuse what the core monitor refuses (threshold <= 0, dwell < 0)."""
@@ -106,37 +112,16 @@ class MonitorNode(FlexarmNode):
         """Use the new threshold and dwell from the next sample on (the flag is kept)."""
         self.monitor.threshold = self.param_values['monitor.threshold']
         self.monitor.dwell = self.param_values['monitor.dwell']
+        for guard in self.stream_guards.values():
+            guard.confirm = self.param_values['restart_confirm']
 
-    def encoders_callback(self, msg):
+    def encoders_callback(self, data, info):
         """Store the measured clamped angles of a sample."""
-        self._store(msg, self._measured, Topics.ENCODERS)
+        self._store(data, info, _MEAS, self._measured_layout, Topics.ENCODERS)
 
-    def estimated_encoders_callback(self, msg):
+    def estimated_encoders_callback(self, data, info):
         """Store the estimated clamped angles of a sample."""
-        if self._store(msg, self._estimated, Topics.ESTIMATED_ENCODERS):
-            self.estimates_since_reset += 1
-
-    def estimates_matched_callback(self, info):
-        """
-        Reset when another ``estimated_encoders`` publisher matches after estimates came in.
-
-        Parameters
-        ----------
-        info : rclpy.event_handler.QoSSubscriptionMatchedInfo
-            The matched status; ``total_count`` counts every publisher matched so
-            far (the change fields are not reliable with every executor).
-
-        """
-        total = int(info.total_count)
-        previous = self.estimate_publishers
-        if total <= previous:
-            return  # a publisher left
-        self.estimate_publishers = total
-        new = total - previous
-        # the first publisher ever arms the monitor (its event may come after its first samples)
-        if previous > 0 and self.estimates_since_reset > 0:
-            self.restart(f'{new} new {self.estimated_subscription.topic_name} publisher(s) '
-                         f'(an observer restarted)')
+        self._store(data, info, _EST, self._estimated_layout, Topics.ESTIMATED_ENCODERS)
 
     def restart(self, reason, time_restarted=False):
         """
@@ -154,59 +139,67 @@ class MonitorNode(FlexarmNode):
         """
         self.resets += 1
         self.monitor.reset()
-        self._estimated.clear()
+        self.buffer.clear((_EST,))
         if time_restarted:
-            self._measured.clear()
+            self.buffer.clear()
             self._last_ns = None
-        self.estimates_since_reset = 0
+            for guard in self.stream_guards.values():
+                guard.reset()
         self.get_logger().warning(f'{reason}: monitor reset to flag 1 (not active), '
                                   f'{self.resets} resets')
 
-    def _store(self, msg, buf, topic):
-        """File a sample; pair and update when both of its stamp are in. True if kept."""
+    def _store(self, data, info, key, layout, topic):
+        """File a sample; pair and update when both of its stamp are in."""
         try:
-            values = joint_values(msg, 'position')
-        except ValueError as exc:
+            ns, values = layout.decode(data, 'position')
+        except MessageError as exc:
             self.rejected += 1
             self.get_logger().warning(f'{topic} message rejected: {exc}',
                                       throttle_duration_sec=_WARN_THROTTLE)
-            return False
-        ns = ns_from_stamp(msg.header.stamp)
-        if self._last_ns is not None and ns <= self._last_ns:
-            if ns < self._last_ns - _JUMP_BACK_NS:
-                self.restart(f'{topic} sample at {ns / 1e9:.3f} s, older than the last one '
-                             f'({self._last_ns / 1e9:.3f} s) by more than 1 s: time restarted',
-                             time_restarted=True)
+            return
+        guard = self.stream_guards[key]
+        seq = info.get('publication_sequence_number') if key == _EST else None
+        before = guard.newest
+        verdict = guard.check(ns, seq)
+        if verdict == HOLD:
+            return
+        if verdict == RESTART:
+            jumped = before is not None and abs(ns - before) > guard.jump
+            if jumped and ns > before:
+                pass  # time went on (this node was starved): the samples pair as ever
+            elif jumped:
+                self.restart(f'{topic} stamps restarted at {ns / 1e9:.3f} s (after '
+                             f'{before / 1e9:.3f} s): time restarted', time_restarted=True)
+                guard.check(ns, seq)
             else:
-                self.stale += 1
-                return False
-        buf[ns] = values
-        if len(buf) > _MAX_PENDING:
-            del buf[min(buf)]
-        if ns in self._measured and ns in self._estimated:
+                self.restart(f'a new {self.estimated_subscription.topic_name} writer '
+                             f'(an observer restarted)')
+        if self._last_ns is not None and ns <= self._last_ns:
+            self.stale += 1
+            return
+        self.buffer.put(key, ns, values)
+        if self.buffer.has(_MEAS, ns) and self.buffer.has(_EST, ns):
             self._update(ns)
-        return True
 
     def _update(self, ns):
         """Step 4: ``eps_k`` and the flag at ``t_k``; publish them."""
-        measured = self._measured.pop(ns)
-        estimated = self._estimated.pop(ns)
-        for buf in (self._measured, self._estimated):
-            for key in [s for s in buf if s < ns]:
-                del buf[key]
+        measured = self.buffer.pop(_MEAS, ns)
+        estimated = self.buffer.pop(_EST, ns)
+        self.buffer.drop_before(ns)
         self._last_ns = ns
         try:
-            eps, flag = self.monitor.update(measured, estimated, time_from_ns(ns))
+            eps, flag = self.monitor.update(measured, estimated, ns / 1e9)
         except ValueError as exc:
             self.rejected += 1
             self.get_logger().warning(f'monitor sample rejected: {exc}',
                                       throttle_duration_sec=_WARN_THROTTLE)
             return
         self.samples += 1
-        stamp = stamp_from_ns(ns)
-        self.epsilon_publisher.publish(Float64(data=float(eps)))
-        self.flag_publisher.publish(UInt8(data=int(flag)))
-        self.stamped_publisher.publish(joint_state(stamp, STAMPED_NAMES, (eps, float(flag))))
+        eps = float(eps)
+        flag = int(flag)
+        self.epsilon_publisher.publish(encode_float64(eps))
+        self.flag_publisher.publish(encode_uint8(flag))
+        self.stamped_publisher.publish(self._stamped_layout.encode(ns, (eps, float(flag))))
         second = ns // 1_000_000_000
         if flag != self._last_flag or second != self._last_second:
             if self._last_flag is not None and flag != self._last_flag:
@@ -215,14 +208,9 @@ class MonitorNode(FlexarmNode):
             self._last_flag = flag
             self._last_second = second
             level, message = FLAG_STATUS[flag]
-            self.publish_status(level, message, {
-                'flag': flag,
-                'epsilon': eps,
-                'threshold': self.monitor.threshold,
-                'dwell': self.monitor.dwell,
-                'samples': self.samples,
-                'resets': self.resets,
-            }, stamp)
+            self.publish_status(level, message, monitor_status(
+                flag, eps, self.monitor.threshold, self.monitor.dwell, self.samples,
+                self.resets), ns)
 
 
 def main(args=None):

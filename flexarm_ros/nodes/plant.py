@@ -4,15 +4,23 @@
 Publishes ``/clock``, the true state ``sim/state``, the sensors ``encoders``,
 ``tip_deflection`` (and ``tip_deflection/stamped``, the same sample with its
 stamp) and, after each step, ``sim/applied_torque``; subscribes to
-``torque_command``.
+``torque_command``. Every per-sample message is published as CDR bytes from
+the layouts of :mod:`flexarm_ros.contract` and the commands are taken raw;
+which command acts over a step is decided by the core's
+:class:`~flexarm_ros.core.stepping.CommandGate` (commands filed by stamp; a
+stale one or one stamped more than ``max_command_ahead`` samples ahead is
+counted and never applied).
 
 ``clock_mode: lockstep`` (default) steps event-wise: sample ``k`` is published
 at sim time ``t_k = k dt``, the command stamped ``t_k`` triggers the step to
 ``k + 1`` and the next sample. When no valid answer arrives within
 ``step_timeout`` wall seconds the step is taken with the held command and the
-timeout is counted and reported. ``clock_mode: realtime`` steps on a wall-clock
-timer at ``1 / dt`` with the latest command (zero-order hold), counting missed
-commands and zeroing the torques after ``sensors.command_timeout``.
+timeout is counted and reported. ``clock_mode: realtime`` steps by the wall
+clock at ``1 / dt`` whatever the other nodes do: each timer tick takes every
+step that is due (a late tick catches up, counted as ``overruns``), each with
+the command stamped for its sample when it came in time, else the held one
+(counted missed), and zero torque once the held command is older than
+``sensors.command_timeout``.
 
 With ``autostart: true`` (default) stepping starts when the loop is connected
 (:meth:`PlantNode.connection_problem`: a ``torque_command`` publisher, an
@@ -51,15 +59,18 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
+from flexarm_ros.contract.codec import encode_clock, encode_float64, MessageError
+from flexarm_ros.contract.diagnostics import plant_status
+from flexarm_ros.contract.stamps import stamp_ns
+from flexarm_ros.contract.topics import (
+    CLOCK_QOS, COMMAND_PUB_QOS, COMMAND_QOS, EVENTS_QOS, LAYOUTS, SENSOR_QOS, Topics)
 from flexarm_ros.core.integrators import INTEGRATORS
 from flexarm_ros.core.plant import Plant
 from flexarm_ros.core.scenario import MAX_DURATION
 from flexarm_ros.core.sensors import PROFILES, SensorModel
+from flexarm_ros.core.stepping import carry_stuck_torques, CommandGate
 from flexarm_ros.nodes.common import (
-    check_model, CLOCK_QOS, COMMAND_PUB_QOS, COMMAND_QOS, dt_spec, EVENTS_QOS, FlexarmNode,
-    joint_values, JOINTS, JointStateMessage, model_specs, ns_from_stamp, ParamSpec, parse_events,
-    run, SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, steady_clock, time_from_ns, TIP_NAME,
-    Topics)
+    check_model, dt_spec, FlexarmNode, model_specs, ParamSpec, parse_events, run, steady_clock)
 from flexarm_ros.nodes.injector import normalize_events
 
 __all__ = ['CLOCK_MODES', 'PlantNode', 'STRUCTURAL', 'main']
@@ -117,6 +128,9 @@ def plant_specs(profile='ideal'):
                   '[s]; 0 = never', lo=0.0, hi=MAX_DURATION),
         ParamSpec('sensors.seed', int(prof['seed']), 'Seed of the tip-noise generator',
                   lo=0, hi=2 ** 31 - 1),
+        ParamSpec('max_command_ahead', 100,
+                  'Torque commands stamped more than this many samples after the current '
+                  'one are refused (counted future_commands)', lo=1, hi=1_000_000),
     ]
 
 
@@ -132,7 +146,7 @@ class PlantNode(FlexarmNode):
     """
 
     def __init__(self, **kwargs):
-        super().__init__('plant', 'plant', **kwargs)
+        super().__init__('plant', 'plant', sim_time=False, **kwargs)
         self.declare_specs(model_specs())
         profile_spec = ParamSpec('sensors.profile', 'ideal',
                                  'Sensor/actuator profile; sets the defaults of the other '
@@ -144,36 +158,31 @@ class PlantNode(FlexarmNode):
         self.plant = self._build_plant(self.param_values)
         self._warm_up()
 
-        self.clock_publisher = self.create_publisher(Clock, Topics.CLOCK, CLOCK_QOS)
-        self.state_publisher = self.create_publisher(JointState, Topics.SIM_STATE, SENSOR_QOS)
+        # the observer's inputs first: they are on the critical path of the loop
         self.encoders_publisher = self.create_publisher(
             JointState, Topics.ENCODERS, SENSOR_QOS)
-        self.tip_publisher = self.create_publisher(Float64, Topics.TIP_DEFLECTION, SENSOR_QOS)
         self.tip_stamped_publisher = self.create_publisher(
             JointState, Topics.TIP_DEFLECTION_STAMPED, SENSOR_QOS)
+        self.state_publisher = self.create_publisher(JointState, Topics.SIM_STATE, SENSOR_QOS)
+        self.tip_publisher = self.create_publisher(Float64, Topics.TIP_DEFLECTION, SENSOR_QOS)
+        self.clock_publisher = self.create_publisher(Clock, Topics.CLOCK, CLOCK_QOS)
         self.applied_publisher = self.create_publisher(
             JointState, Topics.APPLIED_TORQUE, COMMAND_PUB_QOS)
         self.command_subscription = self.create_subscription(
-            JointState, Topics.TORQUE_COMMAND, self.torque_command_callback, COMMAND_QOS)
-        # messages kept and refilled for every sample (no constructors per step)
-        self._clock_msg = Clock()
-        self._state_msg = JointStateMessage(STATE_NAMES, position=4, velocity=4)
-        self._encoders_msg = JointStateMessage(JOINTS, position=2)
-        self._tip_msg = Float64()
-        self._tip_stamped_msg = JointStateMessage((TIP_NAME,), position=1)
-        self._applied_msg = JointStateMessage(JOINTS, effort=2)
+            JointState, Topics.TORQUE_COMMAND, self.torque_command_callback, COMMAND_QOS,
+            raw=True)
+        self._encoders_layout = LAYOUTS[Topics.ENCODERS]
+        self._tip_layout = LAYOUTS[Topics.TIP_DEFLECTION_STAMPED]
+        self._state_layout = LAYOUTS[Topics.SIM_STATE]
+        self._applied_layout = LAYOUTS[Topics.APPLIED_TORQUE]
+        self._command_layout = LAYOUTS[Topics.TORQUE_COMMAND]
 
-        self.held = np.zeros(2)
+        self.gate = self._build_gate()
         self.complete = False
         self.halted = False
         self.timeouts = 0
         self.rejected = 0
-        self.stale = 0
-        self.on_time = 0
-        self.missed = 0
-        self.command_timed_out = False
-        self._latest = None
-        self._await_ns = None
+        self.overruns = 0
         self._sent_wall = 0.0
         self._missed_reported = 0
         self._last_second = -1
@@ -182,6 +191,7 @@ class PlantNode(FlexarmNode):
         self._start_k = 0
         self._step_timer = None
         self._clock_subscribers = -1
+        self._awaiting = False
         self.events_publisher = self.create_publisher(String, Topics.EVENTS, EVENTS_QOS)
         self.start_service = self.create_service(Trigger, '~/start',
                                                  self.start_service_callback)
@@ -198,6 +208,43 @@ class PlantNode(FlexarmNode):
         self.get_logger().info(
             f"{self.param_values['clock_mode']} plant ready: dt={self.plant.dt} s, "
             f"duration={self.param_values['duration']} s; {waiting}")
+
+    def _build_gate(self):
+        values = self.param_values
+        gate = CommandGate(values['dt'], values['max_command_ahead'],
+                           values['sensors.command_timeout'])
+        gate.advance_to(self.plant.k)
+        return gate
+
+    @property
+    def held(self):
+        """The command acting now (zero-order hold)."""
+        return self.gate.held
+
+    @property
+    def stale(self):
+        """Commands that came after their sample was stepped."""
+        return self.gate.counts['stale_commands']
+
+    @property
+    def future(self):
+        """Commands refused for a stamp too far ahead of the current sample."""
+        return self.gate.counts['future_commands']
+
+    @property
+    def on_time(self):
+        """Steps taken with the command stamped for their sample."""
+        return self.gate.counts['commands_on_time']
+
+    @property
+    def missed(self):
+        """Realtime steps taken without the command of their sample."""
+        return self.gate.counts['commands_missed'] - self.timeouts
+
+    @property
+    def command_timed_out(self):
+        """Whether the motors are at zero torque for lack of commands (realtime)."""
+        return self.gate.timed_out
 
     # ------------------------------------------------------------------ parameters
 
@@ -223,12 +270,15 @@ class PlantNode(FlexarmNode):
         values = self.param_values
         if changed & set(STRUCTURAL):
             self.plant = self._build_plant(values)
+            self.gate = self._build_gate()
             return
         sensors = self.plant.sensors
         sensors.encoder_cpr = values['sensors.encoder_cpr']
         sensors.tip_noise_std = values['sensors.tip_noise_std']
         sensors.torque_limit = np.asarray(values['sensors.torque_limit'], dtype=float)
         sensors.command_timeout = values['sensors.command_timeout']
+        self.gate.command_timeout = values['sensors.command_timeout']
+        self.gate.max_ahead = values['max_command_ahead']
         if 'events' in changed:
             self._set_perturbations(parse_events(values['events']))
         if 'duration' in changed and self.complete and not self.halted \
@@ -245,14 +295,8 @@ class PlantNode(FlexarmNode):
 
     def _set_perturbations(self, perturbations):
         """Swap in a new event list from the next step, keeping recorded stuck torques."""
-        old = self.plant.perturbations.fault_rows
-        rows = perturbations.fault_rows
-        for row in rows:
-            for prev in old:
-                # the same fault (its end may differ): start, motor, mode, value
-                if np.array_equal(prev[[0, 2, 3, 4]], row[[0, 2, 3, 4]]) \
-                        and not np.isnan(prev[5]):
-                    row[5] = prev[5]
+        rows = carry_stuck_torques(self.plant.perturbations.fault_rows,
+                                   perturbations.fault_rows)
         self.plant.perturbations = perturbations
         k = self.plant.k
         t = self.plant.t
@@ -267,7 +311,7 @@ class PlantNode(FlexarmNode):
                 & (t < perturbations.collision_rows[:, 1]))),
         })
         self.publish_status(DiagnosticStatus.OK, 'perturbations changed', values,
-                            stamp_from_ns(self._stamp_ns(k)))
+                            self._stamp_ns(k))
         self.get_logger().info(
             f'events changed at k = {k}: {len(perturbations.faults)} faults, '
             f'{len(perturbations.collisions)} collisions')
@@ -403,9 +447,7 @@ class PlantNode(FlexarmNode):
         """Publish ``/clock`` 0 (waiting for ``~/start``) when new subscribers have matched."""
         count = self.clock_publisher.get_subscription_count()
         if count > self._clock_subscribers and self.param_values['publish_clock']:
-            clock = Clock()
-            clock.clock = stamp_from_ns(self._stamp_ns(self.plant.k))
-            self.clock_publisher.publish(clock)
+            self.clock_publisher.publish(encode_clock(self._stamp_ns(self.plant.k)))
         self._clock_subscribers = count
 
     def _publish_initial_events(self):
@@ -421,11 +463,11 @@ class PlantNode(FlexarmNode):
     def _begin_stepping(self):
         self._start_wall = time.monotonic()
         self._start_k = self.plant.k
+        self.gate.advance_to(self.plant.k)
         if self.param_values['clock_mode'] == 'lockstep':
             self._step_timer = self.create_timer(self._watchdog_period(),
                                                  self.watchdog_callback, clock=steady_clock())
         else:
-            self._last_command_wall = time.monotonic()
             self._step_timer = self.create_timer(self.plant.dt, self.realtime_callback,
                                                  clock=steady_clock())
         self._publish_sample()
@@ -438,62 +480,55 @@ class PlantNode(FlexarmNode):
 
     def _publish_sample(self, applied=None):
         """
-        Step 1 of the loop: ``sim/state`` and the sensors of sample k, then ``/clock``.
+        Step 1 of the loop: the sensors of sample k, ``sim/state``, then ``/clock``.
 
         The observer's inputs go out first, as they are on the critical path of
-        the loop; ``/clock`` (which no node of the loop reads) and the applied
-        torque of the step just taken (``applied``: its stamp [ns] and
-        values) follow. Every message is a kept one, refilled.
+        the loop; ``sim/state``, the unstamped tip, ``/clock`` (which no node of
+        the loop reads) and the applied torque of the step just taken
+        (``applied``: its stamp [ns] and values) follow. Every message is CDR
+        bytes from the contract's layouts.
         """
         k = self.plant.k
         ns = self._stamp_ns(k)
-        if abs(time_from_ns(ns) - k * self.plant.dt) >= 1e-9:
-            self.get_logger().error(
-                f'stamp of sample {k} is {time_from_ns(ns)!r} s, not k dt = '
-                f'{k * self.plant.dt!r} s', throttle_duration_sec=_WARN_THROTTLE)
-        x = self.plant.x
-        self.state_publisher.publish(self._state_msg.fill(ns, x[:4], x[4:]))
         y = self.plant.measure()
-        self.encoders_publisher.publish(self._encoders_msg.fill(ns, y[:2]))
-        self.tip_stamped_publisher.publish(self._tip_stamped_msg.fill(ns, y[2:3]))
-        self._await_ns = ns
+        self.encoders_publisher.publish(self._encoders_layout.encode(ns, y[:2]))
+        self.tip_stamped_publisher.publish(self._tip_layout.encode(ns, y[2:3]))
+        self._awaiting = True
         self._sent_wall = time.monotonic()
-        tip = self._tip_msg
-        tip.data = float(y[2])
-        self.tip_publisher.publish(tip)
+        self.gate.advance_to(k)
+        x = self.plant.x
+        self.state_publisher.publish(self._state_layout.encode(ns, x))
+        self.tip_publisher.publish(encode_float64(float(y[2])))
         if self.param_values['publish_clock']:
-            clock = self._clock_msg
-            clock.clock.sec = ns // 1_000_000_000
-            clock.clock.nanosec = ns % 1_000_000_000
-            self.clock_publisher.publish(clock)
+            self.clock_publisher.publish(encode_clock(ns))
         if applied is not None:
-            self.applied_publisher.publish(self._applied_msg.fill(applied[0], effort=applied[1]))
+            self.applied_publisher.publish(self._applied_layout.encode(*applied))
         second = ns // 1_000_000_000
         if second != self._last_second:
             self._last_second = second
-            self._report(stamp_from_ns(ns))
+            self._report(ns)
 
-    def _advance(self):
-        """Step 5: integrate under the held command, publish the torques, then sample k+1."""
+    def _advance(self, u):
+        """Step 5: integrate under ``u``, publish the torques, then sample k+1."""
         k = self.plant.k
         ns = self._stamp_ns(k)
-        self._await_ns = None
+        self._awaiting = False
         try:
-            result = self.plant.step(self.held)
+            result = self.plant.step(u)
         except FloatingPointError as exc:
             self.halted = True
-            self._stop(stamp_from_ns(ns), DiagnosticStatus.ERROR,
-                       f'plant diverged at step {k}: {exc}')
+            self._stop(ns, DiagnosticStatus.ERROR, f'plant diverged at step {k}: {exc}')
             return
         applied = (ns, result.u_motor + result.u_ext)
         if self.n_steps and self.plant.k >= self.n_steps:
-            self.applied_publisher.publish(self._applied_msg.fill(ns, effort=applied[1]))
-            self._stop(stamp_from_ns(ns), DiagnosticStatus.OK, 'run complete')
+            self.applied_publisher.publish(self._applied_layout.encode(*applied))
+            self._stop(ns, DiagnosticStatus.OK, 'run complete')
             return
         self._publish_sample(applied)
 
     def _stop(self, stamp, level, message):
         self.complete = True
+        self._awaiting = False
         if self._step_timer is not None:
             self._step_timer.cancel()
             self.destroy_timer(self._step_timer)
@@ -512,30 +547,29 @@ class PlantNode(FlexarmNode):
         wall = time.monotonic() - self._start_wall
         return (self.plant.k - self._start_k) * self.plant.dt / wall if wall > 0 else 0.0
 
-    def torque_command_callback(self, msg):
-        """Step 5 trigger: validate the command; in lockstep, the one for t_k steps."""
+    def torque_command_callback(self, data):
+        """Step 5 trigger: file a valid command by stamp; in lockstep, the awaited one steps."""
         try:
-            u = joint_values(msg, 'effort')
-        except ValueError as exc:
+            ns, u = self._command_layout.decode(data)
+        except MessageError as exc:
             self.rejected += 1
             self.get_logger().warning(f'torque command rejected ({exc}); holding the last '
                                       f'valid command', throttle_duration_sec=_WARN_THROTTLE)
             return
-        ns = ns_from_stamp(msg.header.stamp)
-        if self.param_values['clock_mode'] == 'realtime':
-            if self._latest is None or ns >= self._latest[1]:
-                self._latest = (u, ns)
-                self._last_command_wall = time.monotonic()
+        verdict = self.gate.offer(ns, u)
+        if verdict == 'future':
+            self.get_logger().warning(
+                f'torque command stamped {ns * 1e-9:.6g} s refused: more than '
+                f"{self.param_values['max_command_ahead']} samples after the current one "
+                f'({self.gate.current * 1e-9:.6g} s)', throttle_duration_sec=_WARN_THROTTLE)
             return
-        if self._await_ns is None or ns != self._await_ns:
-            self.stale += 1
-            return
-        self.held = u
-        self._advance()
+        if self.param_values['clock_mode'] == 'lockstep' and self._awaiting \
+                and self.gate.ready():
+            self._advance(self.gate.take()[0])
 
     def watchdog_callback(self):
         """Lockstep: step with the held command when the answer is ``step_timeout`` late."""
-        if self._await_ns is None:
+        if not self._awaiting:
             return
         waited = time.monotonic() - self._sent_wall
         if waited < self.param_values['step_timeout']:
@@ -546,57 +580,42 @@ class PlantNode(FlexarmNode):
             f'no valid torque command for sample {k} within {waited:.3f} s: stepping with '
             f'the held command ({self.timeouts} timeouts)', throttle_duration_sec=_WARN_THROTTLE)
         self.publish_status(DiagnosticStatus.WARN, 'step timeout', self._status_values(),
-                            stamp_from_ns(self._stamp_ns(k)))
-        self._advance()
+                            self._stamp_ns(k))
+        self._advance(self.gate.take()[0])
 
     def realtime_callback(self):
-        """Realtime: step with the latest command (zero-order hold) every dt of wall time."""
-        if self._await_ns is None:
+        """Realtime: take every step that is due by the wall clock, each with its command."""
+        if not self._awaiting:
             return
-        k = self.plant.k
-        now = time.monotonic()
-        latest = self._latest
-        recent = (self._stamp_ns(k), self._stamp_ns(k - 1) if k > 0 else None)
-        if latest is not None and latest[1] in recent:
-            self.on_time += 1
-        else:
-            self.missed += 1
-        limit = self.plant.sensors.command_timeout
-        stamp = stamp_from_ns(self._stamp_ns(k))
-        if limit > 0.0 and now - self._last_command_wall > limit:
-            self.held = np.zeros(2)
-            if not self.command_timed_out:
-                self.command_timed_out = True
+        due = self._start_k + int((time.monotonic() - self._start_wall) / self.plant.dt)
+        if due - self.plant.k > 1:
+            self.overruns += 1
+        while self._awaiting and self.plant.k < due:
+            was_timed_out = self.gate.timed_out
+            u, _ = self.gate.take()
+            k = self.plant.k
+            if self.gate.timed_out and not was_timed_out:
+                limit = self.plant.sensors.command_timeout
                 self.get_logger().error(f'no torque command for {limit} s: motors at zero '
                                         f'torque')
                 self.publish_status(DiagnosticStatus.ERROR,
                                     'command timeout: motors at zero torque',
-                                    self._status_values(), stamp)
-        else:
-            if latest is not None:
-                self.held = latest[0]
-            if self.command_timed_out:
-                self.command_timed_out = False
+                                    self._status_values(), self._stamp_ns(k))
+            elif was_timed_out and not self.gate.timed_out:
                 self.get_logger().info('torque commands resumed')
                 self.publish_status(DiagnosticStatus.OK, 'commands resumed',
-                                    self._status_values(), stamp)
-        self._advance()
+                                    self._status_values(), self._stamp_ns(k))
+            self._advance(u)
 
     # ------------------------------------------------------------------ diagnostics
 
     def _status_values(self):
-        return {
-            'clock_mode': self.param_values['clock_mode'],
-            'k': self.plant.k,
-            't': self.plant.k * self.plant.dt,
-            'step_timeouts': self.timeouts,
-            'rejected_commands': self.rejected,
-            'stale_commands': self.stale,
-            'commands_on_time': self.on_time,
-            'commands_missed': self.missed,
-            'command_timeout_active': self.command_timed_out,
-            'sim_seconds_per_wall_second': self.throughput,
-        }
+        counts = dict(self.gate.counts, step_timeouts=self.timeouts,
+                      rejected_commands=self.rejected, overruns=self.overruns,
+                      command_timeout_active=self.gate.timed_out)
+        counts['commands_missed'] = self.missed
+        return plant_status(self.param_values['clock_mode'], self.plant.k, self.plant.dt,
+                            counts, self.throughput)
 
     def _report(self, stamp):
         """Diagnostics at 1 Hz of sim time."""

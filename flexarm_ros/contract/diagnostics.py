@@ -1,0 +1,142 @@
+"""
+The graph's ``/diagnostics`` statuses: names, levels, key-values, builders.
+
+One builder per node's status content (:func:`plant_status`,
+:func:`observer_status`, :func:`controller_status`, :func:`monitor_status`),
+used by the nodes and by ``flexarm-sim --record`` alike, and
+:func:`diagnostic_array`, the ``DiagnosticArray`` of one status.
+"""
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+import numpy as np
+
+from flexarm_ros.contract.stamps import stamp_from_ns
+from flexarm_ros.contract.topics import NAMESPACE, normalize_namespace
+
+__all__ = [
+    'COMPONENTS',
+    'FLAG_STATUS',
+    'controller_status',
+    'diagnostic_array',
+    'format_value',
+    'hardware_id',
+    'monitor_status',
+    'observer_status',
+    'plant_status',
+    'status_name',
+]
+
+#: Component of each node's status name (``'<ns>/<node>: <component>'``).
+COMPONENTS = {'plant': 'plant', 'observer': 'observer', 'controller': 'controller',
+              'monitor': 'anomaly monitor', 'injector': 'injector', 'recorder': 'recorder'}
+#: Diagnostic level and message of each flag value (1 not active, 2 active, 3 anomaly).
+FLAG_STATUS = {
+    1: (DiagnosticStatus.WARN, 'monitor not active'),
+    2: (DiagnosticStatus.OK, 'normal operation'),
+    3: (DiagnosticStatus.ERROR, 'anomaly detected'),
+}
+
+
+def status_name(namespace, node):
+    """Name of a node's diagnostic status: ``'<ns>/<node>: <component>'``."""
+    return f'{normalize_namespace(namespace)}/{node}: {COMPONENTS.get(node, node)}'
+
+
+def hardware_id(namespace):
+    """``hardware_id`` of the statuses of an arm: its namespace without slashes."""
+    return normalize_namespace(namespace).strip('/') or NAMESPACE
+
+
+def format_value(value):
+    """Text of a key-value: ``true``/``false``, floats with 6 significant digits."""
+    if isinstance(value, (bool, np.bool_)):
+        return 'true' if value else 'false'
+    if isinstance(value, (float, np.floating)):
+        return f'{float(value):.6g}'
+    return str(value)
+
+
+def diagnostic_array(name, hardware, level, message, values, stamp):
+    """
+    Build the ``DiagnosticArray`` of one status.
+
+    Parameters
+    ----------
+    name : str
+        Status name (:func:`status_name`).
+    hardware : str
+        ``hardware_id``.
+    level : bytes
+        ``DiagnosticStatus.OK``, ``WARN`` or ``ERROR``.
+    message : str
+    values : dict
+        Key-values (formatted with :func:`format_value`).
+    stamp : int or builtin_interfaces.msg.Time
+        Sim time of the sample the status describes ([ns] or a Time).
+
+    Returns
+    -------
+    diagnostic_msgs.msg.DiagnosticArray
+
+    """
+    status = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware)
+    status.values = [KeyValue(key=str(k), value=format_value(v)) for k, v in values.items()]
+    msg = DiagnosticArray()
+    msg.header.stamp = stamp_from_ns(stamp) if isinstance(stamp, int) else stamp
+    msg.status = [status]
+    return msg
+
+
+def plant_status(clock_mode, k, dt, counters, throughput):
+    """
+    Key-values of the plant's status.
+
+    Parameters
+    ----------
+    clock_mode : str
+    k : int
+        Current step.
+    dt : float
+        Step [s].
+    counters : dict
+        The command counters of :class:`~flexarm_ros.core.stepping.CommandGate`
+        (``step_timeouts``, ``rejected_commands``, ``stale_commands``,
+        ``future_commands``, ``commands_on_time``, ``commands_missed``,
+        ``command_timeout_active``); missing ones are 0.
+    throughput : float
+        Simulated seconds per wall second.
+
+    """
+    values = {'clock_mode': clock_mode, 'k': k, 't': k * dt}
+    for key in ('step_timeouts', 'rejected_commands', 'stale_commands', 'future_commands',
+                'commands_on_time', 'commands_missed', 'overruns'):
+        values[key] = counters.get(key, 0)
+    values['command_timeout_active'] = bool(counters.get('command_timeout_active', False))
+    values['sim_seconds_per_wall_second'] = throughput
+    return values
+
+
+def observer_status(lambda_min, dls_used, steps, field, counters):
+    """Key-values of the observer's status (``counters`` of the input pairing)."""
+    values = {'lambda_min': lambda_min, 'dls_used': dls_used, 'steps': steps, 'field': field}
+    for key in ('samples_lost', 'held_input_steps', 'rejected_messages', 'stale_messages',
+                'failed_steps', 'off_grid_stamps', 'time_resets', 'unconfirmed_jumps',
+                'skipped_estimates'):
+        values[key] = counters.get(key, 0)
+    return values
+
+
+def controller_status(commands, rejected, reference_type, kp, kd, stale=0):
+    """Key-values of the controller's status."""
+    return {'commands': commands, 'rejected_estimates': rejected, 'stale_estimates': stale,
+            'reference_type': reference_type, 'kp': [float(v) for v in kp],
+            'kd': [float(v) for v in kd]}
+
+
+def monitor_status(flag, epsilon, threshold, dwell, samples, resets, counters=None):
+    """Key-values of the monitor's status."""
+    values = {'flag': int(flag), 'epsilon': epsilon, 'threshold': threshold, 'dwell': dwell,
+              'samples': samples, 'resets': resets}
+    for key, value in (counters or {}).items():
+        values[key] = value
+    return values
