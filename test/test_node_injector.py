@@ -10,6 +10,7 @@ same event.
 import itertools
 import json
 import math
+import struct
 import threading
 import time
 
@@ -19,7 +20,9 @@ import pytest
 from rcl_interfaces.msg import ParameterType, SetParametersResult
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from ros_helpers import Recorder, wait_for
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
@@ -29,8 +32,10 @@ from flexarm_ros.core.perturbations import Collision, Fault, PerturbationSet
 from flexarm_ros.core.plant import Plant
 from flexarm_ros.core.sensors import SensorModel
 from flexarm_ros.nodes.common import (
-    COMMAND_QOS, DIAGNOSTICS_QOS, index_from_ns, joint_state, JOINTS, SENSOR_QOS, stamp_ns)
-from flexarm_ros.nodes.injector import event_from_parameters, EVENTS_QOS, InjectorNode
+    COMMAND_QOS, DIAGNOSTICS_QOS, index_from_ns, joint_state, JOINTS, make_node_executor,
+    NODE_EXECUTORS, SENSOR_QOS, stamp_from_ns, stamp_ns)
+from flexarm_ros.nodes.injector import (
+    clock_ns_from_cdr, event_from_parameters, EVENTS_QOS, InjectorNode, MAX_QUEUED)
 from flexarm_ros.nodes.plant import PlantNode
 
 X0 = [0.3, -0.2, 0.01, -0.005, 0.1, 0.0, 0.0, 0.0]
@@ -83,7 +88,7 @@ class Rig:
     """A plant held by a :class:`Stepper`, an injector and a recorder in one namespace."""
 
     def __init__(self, ros, ns, effort=lambda k: (0.0, 0.0), plant=None, injector=None,
-                 with_plant=True):
+                 with_plant=True, injector_executor=None):
         self.ros = ros
         self.rec = ros.add(Recorder(ros.context, {
             'applied': (JointState, 'sim/applied_torque', COMMAND_QOS),
@@ -96,8 +101,13 @@ class Rig:
             params = {'initial_state': X0, 'step_timeout': 30.0, **(plant or {})}
             self.plant = ros.add(PlantNode(context=ros.context, namespace=ns,
                                            parameter_overrides=_overrides(params)))
-        self.injector = ros.add(InjectorNode(context=ros.context, namespace=ns,
-                                             parameter_overrides=_overrides(injector or {})))
+        self.injector = InjectorNode(context=ros.context, namespace=ns,
+                                     parameter_overrides=_overrides(injector or {}))
+        self.spinner = None
+        if injector_executor is None:
+            ros.add(self.injector)
+        else:
+            self.spinner = Spinner(injector_executor, self.injector, ros.context)
         self.client = ros.parameter_client(self.rec, self.injector)
         self.fire_client = self.rec.create_client(Trigger, f'{ns}/injector/fire')
         self.clear_client = self.rec.create_client(Trigger, f'{ns}/injector/clear')
@@ -142,6 +152,32 @@ class Rig:
     def plant_statuses(self, message):
         return [s for m in self.rec.get('diag') for s in m.status
                 if s.name == self.plant.status_name and s.message == message]
+
+
+class Spinner:
+    """Spin one node on an executor of ``make_node_executor`` in a thread of its own."""
+
+    def __init__(self, name, node, context):
+        self.node = node
+        self.executor, self.name = make_node_executor(name, node, context)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        while context_ok(self.node) and not self.stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(timeout=5.0)
+        self.executor.remove_node(self.node)
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+
+
+def context_ok(node):
+    return node.context.ok()
 
 
 def _overrides(params):
@@ -404,6 +440,147 @@ def test_stuck_fault_keeps_its_torque_across_updates(ros, ns, cleanup):
                                                 Fault(2, 'bias', 0.008, 0.01, bias=0.5)])
     np.testing.assert_allclose(applied[5:10, 0], 0.5, rtol=0, atol=1e-12)
     np.testing.assert_array_equal(applied, ref)
+
+
+# ---------------------------------------------------------------------------- concurrency
+
+REQUESTS = 40
+
+
+def _call_all(ros, ns, service, clients, count=REQUESTS, timeout=30.0):
+    """Send ``count`` requests to ``service`` at once, from ``clients`` nodes; their responses."""
+    callers = [ros.node(f'caller_{i}', namespace=ns).create_client(Trigger, service)
+               for i in range(clients)]
+    wait_for(lambda: all(c.service_is_ready() for c in callers), 10.0, f'{service}')
+    futures = [callers[i % clients].call_async(Trigger.Request()) for i in range(count)]
+    return _call_all_done(ros, futures, timeout)
+
+
+@pytest.mark.parametrize('clients', [1, 4, REQUESTS])
+def test_concurrent_fires_are_all_answered(ros, ns, cleanup, clients):
+    """
+    40 ``~/fire`` requests in flight at once each get an answer (issue 9: 29 of 40 never did).
+
+    Every accepted collision is in the plant's list, which holds nothing else (the
+    read-modify-write of ``events`` loses no update); a request not taken is
+    answered ``busy`` with the reason.
+    """
+    rig = Rig(ros, ns)
+    rig.stepper.advance(3, rig.plant, rig.injector)
+    rig.set_event(event_type='collision', event_preset='O1', event_duration=0.5)
+    responses = _call_all(ros, ns, 'injector/fire', clients)
+    accepted = [json.loads(r.message.split(' ', 1)[1]) for r in responses if r.success]
+    refused = [r.message for r in responses if not r.success]
+    assert all(m.startswith('busy: ') for m in refused), refused
+    assert accepted
+    expected = {'type': 'collision', 'start': 0.003, 'end': 0.503, 'link': 1,
+                'position': 1.0, 'force': [-1.0, -1.0], 'mapping': 'paper'}
+    assert accepted == [expected] * len(accepted)
+    assert rig.plant_events() == accepted
+    assert rig.injector.fires == len(accepted) == len(rig.injector.fired)
+    assert rig.injector.rejections == len(refused)
+    messages = rig.messages(len(accepted))
+    assert [m['action'] for m in messages] == ['fire'] * len(accepted)
+
+
+def test_concurrent_fires_of_one_fault_accept_one(ros, ns, cleanup):
+    """Concurrent fires of the same open-ended fault: one is accepted, the others overlap it."""
+    rig = Rig(ros, ns)
+    rig.stepper.advance(2, rig.plant, rig.injector)
+    rig.set_event(event_type='actuator_fault', event_motor=2, event_mode='zero')
+    responses = _call_all(ros, ns, 'injector/fire', 4, count=12)
+    assert [r.success for r in responses].count(True) == 1
+    assert all('overlaps a fault of the same motor' in r.message
+               for r in responses if not r.success)
+    assert rig.plant_events() == [{'type': 'actuator_fault', 'start': 0.002, 'end': None,
+                                   'motor': 2, 'mode': 'zero'}]
+    # concurrent clears: the first ends the fault, the others find nothing to clear
+    rig.stepper.advance(4, rig.plant, rig.injector)
+    responses = _call_all(ros, ns, 'injector/clear', 4, count=12)
+    assert all(r.success for r in responses)
+    assert sum(r.message.startswith('cleared 1 events') for r in responses) == 1
+    assert rig.plant_events() == [{'type': 'actuator_fault', 'start': 0.002, 'end': 0.004,
+                                   'motor': 2, 'mode': 'zero'}]
+
+
+def test_busy_when_the_plant_does_not_answer(ros, ns, cleanup):
+    """No plant: the first request times out, those queued behind it are answered busy."""
+    rig = Rig(ros, ns, with_plant=False, injector={'plant_timeout': 0.3})
+    responses = _call_all(ros, ns, 'injector/fire', 4, count=20)
+    messages = [r.message for r in responses]
+    assert not any(r.success for r in responses)
+    unreachable = sum(m.startswith('plant not reachable') for m in messages)
+    assert unreachable >= 1
+    busy = [m for m in messages if m.startswith('busy: waited plant_timeout = 0.3 s')]
+    assert len(busy) == len(messages) - unreachable >= 1, messages
+    assert rig.injector.rejections == len(messages) and rig.rec.count('events') == 0
+    # the queue is empty again: the next request gets the plant's answer
+    assert rig.clear().message.startswith('plant not reachable')
+
+
+def test_busy_beyond_the_queue_bound(ros, ns, cleanup):
+    """Requests beyond MAX_QUEUED waiting ones are answered busy at once; the others later."""
+    Rig(ros, ns, with_plant=False, injector={'plant_timeout': 20.0})
+    count = MAX_QUEUED + 50
+    callers = [ros.node(f'caller_{i}', namespace=ns).create_client(Trigger, 'injector/fire')
+               for i in range(10)]
+    wait_for(lambda: all(c.service_is_ready() for c in callers), 10.0, 'the fire service')
+    futures = [callers[i % 10].call_async(Trigger.Request()) for i in range(count)]
+    over = count - MAX_QUEUED - 1  # one runs (waiting for the plant), MAX_QUEUED wait
+    wait_for(lambda: sum(f.done() for f in futures) >= over, 20.0, 'the busy answers')
+    done = [f.result().message for f in futures if f.done()]
+    assert len(done) == over
+    assert all(m.startswith(f'busy: {MAX_QUEUED} requests already wait for the plant')
+               for m in done), done
+    # the plant appears: the waiting requests are served (one fault, the others overlap it)
+    fake = ros.node('plant', namespace=ns)
+    fake.declare_parameter('events', '[]')
+    responses = _call_all_done(ros, futures, 30.0)
+    assert sum(r.success for r in responses) == 1
+    assert sum('overlaps a fault of the same motor' in r.message
+               for r in responses) == MAX_QUEUED
+    assert len(json.loads(fake.get_parameter('events').value)) == 1
+
+
+def _call_all_done(ros, futures, timeout):
+    try:
+        wait_for(lambda: all(f.done() for f in futures) or ros.errors, timeout)
+    except AssertionError:
+        raise AssertionError(f'{sum(f.done() for f in futures)} of {len(futures)} requests '
+                             f'answered within {timeout} s') from None
+    ros.check()
+    return [f.result() for f in futures]
+
+
+@pytest.mark.skipif('events' not in NODE_EXECUTORS, reason='rclpy has no EventsExecutor')
+def test_runs_on_the_events_executor(ros, ns, cleanup):
+    """No coroutine callback: the injector runs on the EventsExecutor, /clock and answers too."""
+    rig = Rig(ros, ns, injector_executor='events')
+    try:
+        assert rig.spinner.name == 'events'
+        rig.stepper.advance(4, rig.plant, rig.injector)
+        rig.set_event(event_type='collision', event_preset='O2e', event_duration=0.002)
+        responses = _call_all(ros, ns, 'injector/fire', 3, count=6)
+        assert all(r.success for r in responses), [r.message for r in responses]
+        expected = {'type': 'collision', 'start': 0.004, 'end': 0.006, 'link': 2,
+                    'position': 1.0, 'force': [-1.0, -1.0], 'mapping': 'paper'}
+        assert rig.plant_events() == [expected] * 6
+        rig.stepper.advance(5, rig.plant, rig.injector)
+        response = rig.clear()
+        assert response.message.startswith('cleared 6 events at t = 0.005 s'), response.message
+        assert rig.plant_events() == [dict(expected, end=0.005)] * 6
+    finally:
+        rig.spinner.close()
+
+
+@pytest.mark.parametrize('ns_value', [0, 1, 999_999_999, 1_000_000_000, 12 * 10 ** 9 + 345,
+                                      2 ** 31 * 10 ** 9 - 1])
+def test_clock_decoded_from_the_raw_message(ns_value):
+    data = serialize_message(Clock(clock=stamp_from_ns(ns_value)))
+    assert clock_ns_from_cdr(data) == ns_value
+    seconds, nanoseconds = divmod(ns_value, 10 ** 9)
+    big_endian = bytes([0, 0, 0, 0]) + struct.pack('>iI', seconds, nanoseconds)
+    assert clock_ns_from_cdr(big_endian) == ns_value
 
 
 # ---------------------------------------------------------------------------- scenario
