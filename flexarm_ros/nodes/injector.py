@@ -185,7 +185,8 @@ def injector_specs():
                   'Scenario file or bundled name (nominal, actuator_fault, collisions) whose '
                   "events are sent to the plant once it is up; '' = none", read_only=True),
         ParamSpec('plant_timeout', 5.0,
-                  "Wall time a request waits for the plant's parameter services [s]",
+                  "Wall time a request waits for the plant's parameter services, for each of "
+                  'their answers and behind earlier requests [s]',
                   lo=0.0, hi=MAX_DURATION, strict=True),
     ]
 
