@@ -17,19 +17,24 @@ from pathlib import Path
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import pytest
 from rclpy.exceptions import ParameterException
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from ros_helpers import wait_for
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, String
 
 from flexarm_ros.bag import BagError, open_bag
-from flexarm_ros.nodes.common import COMMAND_QOS, EVENTS_QOS, SENSOR_QOS
+from flexarm_ros.nodes.common import (
+    COMMAND_QOS, EVENTS_QOS, NODE_EXECUTORS, SENSOR_QOS, spin_until_shutdown)
 from flexarm_ros.nodes.recorder import default_path, RecorderNode
 
 #: A reliable publisher deep enough that a burst reaches a subscriber in another process.
@@ -161,6 +166,145 @@ def test_a_late_publisher_is_discovered(ros, cleanup, tmp_path):
         assert '/diagnostics' in bag.topics  # its own status, at least
 
 
+def _clock(k):
+    msg = Clock()
+    msg.clock.sec = k + 1
+    return msg
+
+
+def _sim_graph(ros, ns, path, **params):
+    """Return a sim-time recorder and publishers of /clock, a stamped JointState, a Float64."""
+    pub_node = ros.node('sim_publishers', namespace=ns)
+    pubs = {'/clock': pub_node.create_publisher(Clock, '/clock', DEEP_RELIABLE),
+            f'{ns}/joints': pub_node.create_publisher(JointState, 'joints', SENSOR_QOS),
+            f'{ns}/value': pub_node.create_publisher(Float64, 'value', DEEP_RELIABLE)}
+    rec = _recorder(ros, ns, path, use_sim_time=True, discovery_period=0.1,
+                    topics=list(pubs), **params)
+    wait_for(lambda: set(pubs) <= set(rec.topics)
+             and all(p.get_subscription_count() >= 1 for p in pubs.values()), 10.0,
+             'the recorder to subscribe')
+    return rec, pubs
+
+
+def _publish_steps(pubs, ns, n, first=0):
+    for k in range(first, first + n):
+        pubs['/clock'].publish(_clock(k))
+        joint = _joint(k)
+        joint.header.stamp.nanosec = 500_000_000  # its own stamp: k + 1.5 s
+        pubs[f'{ns}/joints'].publish(joint)
+        pubs[f'{ns}/value'].publish(Float64(data=float(k)))
+
+
+def test_batches_keep_receive_order_and_stamp_with_the_latest_clock(ros, cleanup, tmp_path):
+    ns = '/rec_sim'
+    path = tmp_path / 'sim.mcap'
+    rec, pubs = _sim_graph(ros, ns, path, drain_period=0.005)
+    assert rec.get_clock().ros_time_is_active
+    # rclpy's TimeSource /clock subscription is the node's, but no executor dispatches it
+    assert sum(s.topic_name == '/clock' for s in Node.subscriptions.fget(rec)) == 2
+    assert not any(s.topic_name == '/clock' for s in rec.subscriptions)
+    n = 400
+    _publish_steps(pubs, ns, n)  # a burst: several batches
+    wait_for(lambda: set(rec.received_counts().values()) == {n}, 10.0, 'the messages')
+    assert rec.batches > 1
+    assert rec.dispatched == 0  # the harness' executor dispatched none of them
+    assert not any(isinstance(s.callback, type(rec._records['/clock'].subscription.callback))
+                   for s in rec.subscriptions)
+    # the node clock follows the drained /clock
+    wait_for(lambda: rec.get_clock().now().nanoseconds == n * 10 ** 9, 5.0, 'the node clock')
+    ros.remove(rec)
+    assert rec.written == 3 * n and rec.dropped == 0
+    with open_bag(path) as bag:
+        msgs = list(bag.messages(topics=list(pubs)))
+    # log time: /clock its own; the others the /clock received before them
+    assert [(m.topic, m.log_time_ns) for m in msgs] == [
+        (topic, (k + 1) * 10 ** 9) for k in range(n) for topic in pubs]
+    assert [m.publish_time_ns for m in msgs if m.topic == f'{ns}/joints'] == [
+        (k + 1) * 10 ** 9 + 500_000_000 for k in range(n)]
+    values = [m for m in msgs if m.topic == f'{ns}/value']
+    assert [bag.decode(m).data for m in values] == [float(k) for k in range(n)]
+    assert [m.publish_time_ns for m in values] == [m.log_time_ns for m in values]
+
+
+def test_before_the_first_clock_the_stamp_is_the_log_time(ros, cleanup, tmp_path):
+    ns = '/rec_noclock'
+    path = tmp_path / 'noclock.mcap'
+    pub_node = ros.node('noclock_publishers', namespace=ns)
+    joints = pub_node.create_publisher(JointState, 'joints', SENSOR_QOS)
+    values = pub_node.create_publisher(Float64, 'value', DEEP_RELIABLE)
+    rec = _recorder(ros, ns, path, use_sim_time=True, discovery_period=0.1,
+                    topics=['joints', 'value'])
+    wait_for(lambda: joints.get_subscription_count() >= 1
+             and values.get_subscription_count() >= 1, 10.0, 'the recorder to subscribe')
+    assert rec._clock_tracker is not None  # /clock not recorded: drained for the time only
+    for k in range(3):
+        joints.publish(_joint(k))
+        values.publish(Float64(data=float(k)))
+    wait_for(lambda: set(rec.received_counts().values()) == {3}, 10.0, 'the messages')
+    ros.remove(rec)
+    with open_bag(path) as bag:
+        assert set(bag.topics) == {f'{ns}/joints', f'{ns}/value'}
+        assert [m.log_time_ns for m in bag.messages(topics=[f'{ns}/joints'])] == [
+            (k + 1) * 10 ** 9 for k in range(3)]
+        assert [m.log_time_ns for m in bag.messages(topics=[f'{ns}/value'])] == [0, 0, 0]
+
+
+@pytest.mark.skipif('events' not in NODE_EXECUTORS, reason='rclpy without the EventsExecutor')
+def test_the_events_executor_does_not_dispatch_the_data_subscriptions(ros, cleanup, tmp_path):
+    ns = '/rec_events'
+    path = tmp_path / 'events.mcap'
+    pub_node = ros.node('events_publisher', namespace=ns)
+    values = pub_node.create_publisher(Float64, 'value', DEEP_RELIABLE)
+    rec = RecorderNode(context=ros.context, namespace=ns, parameter_overrides=[
+        Parameter('path', value=str(path)), Parameter('discovery_period', value=0.1),
+        Parameter('use_sim_time', value=True)])
+    executor = NODE_EXECUTORS['events'](context=ros.context)
+    executor.add_node(rec)
+    stop = threading.Event()
+    spin = threading.Thread(target=spin_until_shutdown, args=(executor, ros.context, stop),
+                            kwargs={'period': 0.05}, daemon=True)
+    spin.start()
+    try:
+        wait_for(lambda: f'{ns}/value' in rec.topics and values.get_subscription_count() >= 1,
+                 10.0, 'the recorder to subscribe')
+        assert _subscribed(pub_node, f'{ns}/value')  # the graph shows the recorder's
+        n = 500
+        for k in range(n):
+            values.publish(Float64(data=float(k)))
+        wait_for(lambda: rec.received_counts()[f'{ns}/value'] == n, 10.0, 'the messages')
+        wait_for(lambda: rec.received_counts().get('/diagnostics', 0) >= 1, 5.0,
+                 'its own status (a timer of the executor)')
+        assert rec.dispatched == 0
+    finally:
+        stop.set()
+        spin.join(5.0)
+        executor.shutdown(timeout_sec=5.0)
+        rec.destroy_node()
+    with open_bag(path) as bag:
+        assert [bag.decode(m).data for m in bag.messages(topics=[f'{ns}/value'])] == [
+            float(k) for k in range(n)]
+
+
+def test_a_dispatched_message_is_recorded_all_the_same(ros, cleanup, tmp_path):
+    ns = '/rec_stray'
+    path = tmp_path / 'stray.mcap'
+    pub_node = ros.node('stray_publisher', namespace=ns)
+    values = pub_node.create_publisher(Float64, 'value', DEEP_RELIABLE)
+    rec = _recorder(ros, ns, path, discovery_period=0.1, topics=['value'])
+    wait_for(lambda: values.get_subscription_count() >= 1, 10.0, 'the recorder to subscribe')
+    values.publish(Float64(data=1.0))
+    wait_for(lambda: rec.received == 1, 5.0, 'the message')
+    # as if an executor dispatched the subscription: the message joins the next batch
+    rec._records[f'{ns}/value'].subscription.callback(serialize_message(Float64(data=2.0)))
+    wait_for(lambda: rec.received == 2, 5.0, 'the dispatched message')
+    assert rec.dispatched == 1
+    values.publish(Float64(data=3.0))
+    wait_for(lambda: rec.received == 3, 5.0, 'the next message')
+    ros.remove(rec)
+    with open_bag(path) as bag:
+        assert [bag.decode(m).data for m in bag.messages()] == [1.0, 2.0, 3.0]
+
+
 @pytest.mark.parametrize('params, match', [
     ({'compression': 'bz2'}, 'compression'),
     ({'chunk_size': 10}, 'chunk_size'),
@@ -279,6 +423,54 @@ def test_sigkill_leaves_the_flushed_messages_readable(ros, cleanup, tmp_path):
     # every chunk but the last one in progress: a prefix of the stream, in order
     assert n - 50 <= len(got) <= n
     assert got == [float(k) for k in range(len(got))]
+
+
+@pytest.mark.slow
+def test_a_recorder_process_records_every_message_of_every_topic_in_order(ros, cleanup,
+                                                                          tmp_path):
+    ns = '/rec_proc_all'
+    path = tmp_path / 'all.mcap'
+    process = _Process(ros, ns, path, 'discovery_period:=0.1', 'use_sim_time:=true',
+                       'topics:=[/clock, joints, value]')
+    try:
+        pub_node = ros.node('proc_publishers', namespace=ns)
+        pubs = {'/clock': pub_node.create_publisher(Clock, '/clock', DEEP_RELIABLE),
+                f'{ns}/joints': pub_node.create_publisher(JointState, 'joints', DEEP_RELIABLE),
+                f'{ns}/value': pub_node.create_publisher(Float64, 'value', DEEP_RELIABLE)}
+        wait_for(lambda: process.proc.poll() is None
+                 and all(p.get_subscription_count() >= 1 for p in pubs.values())
+                 and all(_subscribed(pub_node, t) for t in pubs), 60.0,
+                 'the recorder process to subscribe')
+        n = 1000
+        for k in range(n):
+            _publish_steps(pubs, ns, 1, first=k)
+            if k % 100 == 99:
+                time.sleep(0.02)
+        wait_for(lambda: process.written() >= 3 * n, 30.0, 'the recorder status')
+        code, out = process.finish(signal.SIGINT)
+    finally:
+        process.close()
+    assert code == 0, out
+    with open_bag(path) as bag:
+        assert bag.warnings == []
+        assert [bag.topics[t].message_count for t in pubs] == [n, n, n]
+        msgs = list(bag.messages())
+        assert [(m.topic, m.log_time_ns) for m in msgs] == [
+            (topic, (k + 1) * 10 ** 9) for k in range(n) for topic in pubs]
+        assert [bag.decode(m).data for m in msgs if m.topic == f'{ns}/value'] == [
+            float(k) for k in range(n)]
+
+
+def test_drain_period_is_a_checked_parameter(ros, cleanup, tmp_path):
+    rec = _recorder(ros, '/rec_period', tmp_path / 'period.mcap', drain_period=0.02)
+    assert rec.param_values['drain_period'] == 0.02
+    descriptor = rec.describe_parameter('drain_period')
+    assert descriptor.floating_point_range[0].from_value == 0.0005
+    assert not rec.set_parameters([Parameter('drain_period', value=0.0)])[0].successful
+    assert rec.set_parameters([Parameter('drain_period', value=0.05)])[0].successful
+    assert rec.param_values['drain_period'] == 0.05
+    batches = rec.batches
+    wait_for(lambda: rec.batches > batches, 5.0, 'a batch at the new period')
 
 
 def test_an_unwritable_path_ends_the_node_with_a_clear_message(tmp_path):

@@ -6,25 +6,72 @@ By default every topic under the node's namespace is recorded, plus
 ``discovery_period`` wall seconds, so that publishers that come up later are
 recorded too. ``topics`` restricts the recording to a list (relative names
 are resolved in the namespace). A topic is subscribed once it has a
-publisher, raw (the callback gets the CDR bytes, nothing is deserialized),
-with the reliability and durability its publishers offer (reliable only if
-every publisher is, transient local only if every publisher is: ``sim/events``
-keeps its history for a recorder that joins late) and a deep keep-last
-history (``depth``), so that a busy recorder catches up instead of losing
-messages. The channel's ``offered_qos_profiles`` are the QoS of every
-publisher seen when the topic was added.
+publisher, raw (nothing is deserialized), with the reliability and
+durability its publishers offer (reliable only if every publisher is,
+transient local only if every publisher is: ``sim/events`` keeps its history
+for a recorder that joins late) and a deep keep-last history (``depth``), so
+that a busy recorder catches up instead of losing messages. The channel's
+``offered_qos_profiles`` are the QoS of every publisher seen when the topic
+was added.
 
-The callbacks only put ``(topic, bytes, log_time, publish_time)`` on a queue;
-a writer thread drains it into :class:`~flexarm_ros.bag.BagWriter`, so that
-recording never blocks the executor. ``log_time`` is the node clock's time,
-read cheaply (``Clock.now()`` costs tens of microseconds): the system time,
-or with sim time the latest ``/clock``. ``publish_time`` is the message's
-stamp when its first field is a ``std_msgs/Header`` or a
-``builtin_interfaces/Time`` (read from the CDR bytes) and non-zero, else
-``log_time``. More than ``queue_size`` waiting messages are dropped and
-counted; the counts (received, written, dropped, queued) go on
+Data path: batches, not callbacks. The executor does not dispatch the data
+subscriptions: at 13 topics of a 1 kHz graph, a listener event, a wake of the
+executor thread and a Python callback per message cost several times the raw
+take itself. A drain thread (``recorder-drain``) wakes every
+``drain_period`` wall seconds and takes every available message of every
+data subscription (``take_message`` raw, under the subscription's handle:
+the bytes and the message info with the middleware's ``received_timestamp``),
+merges the batch by ``received_timestamp`` (a stable sort of the per-topic
+runs: the file stays in receive order), stamps each message and hands the
+batch to the writer thread (``recorder-writer``), which writes it through
+:class:`~flexarm_ros.bag.BagWriter`; neither blocks the executor, and a slow
+write (a chunk compressed and flushed) does not delay the takes. Messages
+received after the batch began are kept for the next one, so that two
+batches do not interleave. The history ``depth`` must cover what arrives in
+one ``drain_period`` plus the drain thread's hiccups: the default 1000 is
+one second of a 1 kHz topic, against a 10 ms period. The node's services,
+parameter services and timers (discovery, status) run on the executor as
+before.
+
+How the data subscriptions are kept from the executor: they are created with
+``create_subscription`` on this node (so that the graph shows them as the
+``recorder``'s, which ``flexarm-run`` checks before the plant steps, and the
+node destroys them with itself), and :attr:`RecorderNode.subscriptions`, the
+property every rclpy executor enumerates a node's subscriptions through
+(SingleThreaded and MultiThreaded ``_wait_for_ready_callbacks``, the
+EventsExecutor's entity update), leaves them out, recognized by their
+callback (a :class:`_Drained`), which exists at construction, so that no
+executor can see a subscription before it is marked. A hidden second node
+(``_recorder_data``, never added to an executor) would work as well, but the
+subscriptions would be that node's in the graph; a callback group refusing
+to execute does not stop the EventsExecutor (it ignores callback groups); a
+subscription built from ``rclpy``'s private ``_rclpy`` bindings is private
+API. Should an executor dispatch one anyway, its callback hands the message
+to the next batch (stamped with its take time), so that nothing is lost. The
+same property also hides the ``/clock`` subscription of rclpy's
+``TimeSource`` (1000 deserialized messages a second at 1 kHz): the drain
+sets the node clock from the recorded ``/clock`` instead (once a batch,
+``ROSClock.set_ros_time_override``).
+
+Times: ``log_time`` is the reception time on the recorder's clock. Without
+sim time, the message's ``received_timestamp`` (the system time at which the
+middleware received it; the take time where the middleware gives none).
+With sim time: for a ``/clock`` message its own time; for any other, the time
+of the latest ``/clock`` received before it (in the receive order of the
+merged batches, across batches): what the node clock read when the message
+arrived. Before the first ``/clock``, the message's stamp if it has one,
+else 0. ``publish_time`` is the message's stamp when its first field is a
+``std_msgs/Header`` or a ``builtin_interfaces/Time`` (read from the CDR
+bytes) and non-zero, else ``log_time``. When ``/clock`` is not recorded
+(``topics``), a subscription of its own (not recorded) is drained with the
+others for the sim time.
+
+More than ``queue_size`` messages waiting for the writer thread are dropped
+and counted; the counts (received, written, dropped, queued) go on
 ``/diagnostics`` once a wall second, WARN while the queue grows or after a
-drop, ERROR once a write failed.
+drop, ERROR once a write failed. A message the middleware's history
+overwrites before the drain takes it (``depth`` too small for a stall) is
+lost unseen, as it is for any subscriber.
 
 ``use_sim_time`` defaults to False here (a recorder started on its own may
 see no ``/clock``, and would stamp everything 0); ``flexarm-run`` sets it true.
@@ -32,12 +79,16 @@ The file gets a ``flexarm`` metadata record (``source: recorder``,
 ``namespace``, and ``scenario``: the YAML of the ``scenario`` parameter when
 given). A path that cannot be written (no directory, no permission, an
 existing file without ``overwrite``, a full disk) ends the node at start with
-a fatal log line and exit status 1. SIGINT and SIGTERM end the recording: the
-subscriptions go, the queue is drained, the file is closed with its summary,
-and the exit status is 0.
+a fatal log line and exit status 1. SIGINT and SIGTERM end the recording: a
+last batch takes what the subscriptions hold, the writer writes it, the
+subscriptions go, the file is closed with its summary, and the exit status is
+0.
 """
 
+import bisect
+import collections
 import datetime
+import operator
 import os
 import queue
 import signal
@@ -47,9 +98,14 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.clock_type import ClockType
+from rclpy.exceptions import InvalidHandle
 from rclpy.logging import get_logger
+from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
 import yaml
 
@@ -70,6 +126,7 @@ _STATUS_PERIOD = 1.0
 _WARN_THROTTLE = 5.0
 #: Wall time the writer thread gets to drain the queue at the stop [s].
 _DRAIN_TIMEOUT = 120.0
+_RECEIVED = operator.itemgetter(0)
 
 
 def default_path(directory=None, now=None):
@@ -108,6 +165,9 @@ def recorder_specs():
         ParamSpec('discovery_period', 0.5,
                   'Wall time between two searches of the graph for new topics [s]',
                   lo=0.01, hi=3600.0),
+        ParamSpec('drain_period', 0.01,
+                  'Wall time between two batches taken from the subscriptions [s]; '
+                  'depth must cover what a topic receives meanwhile', lo=0.0005, hi=1.0),
         ParamSpec('depth', 1000,
                   'History depth of the subscriptions (keep last)', lo=1, hi=100_000,
                   read_only=True),
@@ -129,21 +189,49 @@ def _qos_needed(infos):
             DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
 
 
-class _Topic:
-    """A recorded topic: its type, subscription and QoS."""
+def _stamp_ns(data):
+    """Return the ``sec, nanosec`` after the CDR encapsulation header, in ns."""
+    sec, nsec = (_LE if data[1] == 1 else _BE).unpack_from(data, 4)
+    return sec * 1_000_000_000 + nsec
 
-    def __init__(self, name, type_name, stamped):
+
+class _Topic:
+    """A drained topic: its type, subscription, QoS and whether it is written."""
+
+    def __init__(self, name, type_name, stamped, recorded=True):
         self.name = name
         self.type_name = type_name
         self.stamped = stamped
+        self.recorded = recorded
+        self.is_clock = name == Topics.CLOCK
         self.subscription = None
+        self.msg_class = None
         self.qos = None
         self.received = 0
 
 
+class _Drained:
+    """
+    The callback of a drained subscription; marks it so the executor leaves it alone.
+
+    Called only if an executor dispatched the subscription after all: the
+    message joins the next batch, stamped with the time of the call.
+    """
+
+    __slots__ = ('rec', 'node')
+
+    def __init__(self, rec, node):
+        self.rec = rec
+        self.node = node
+
+    def __call__(self, data):
+        self.node.dispatched += 1
+        self.node._stray.append((time.time_ns(), data, self.rec))
+
+
 class RecorderNode(FlexarmNode):
     """
-    Records topics into an MCAP file through a queue and a writer thread.
+    Records topics into an MCAP file: batches drained from the subscriptions, a writer thread.
 
     Parameters
     ----------
@@ -161,12 +249,20 @@ class RecorderNode(FlexarmNode):
     topics : dict
         ``{topic: type name}`` of the recorded topics.
     received, written, dropped : int
-        Messages taken by the callbacks, written to the file, and lost (queue
-        full, or after a write failure).
+        Messages taken from the subscriptions, written to the file, and lost
+        (queue full, or after a write failure).
+    batches : int
+        Batches taken by the drain thread.
+    dispatched : int
+        Messages an executor dispatched to a drained subscription after all
+        (0 with rclpy's executors; they are recorded all the same).
 
     """
 
     def __init__(self, standalone=False, **kwargs):
+        self._drained = []
+        self._stray = collections.deque()
+        self._take_lock = threading.Lock()
         super().__init__('recorder', 'recorder', **kwargs)
         self.standalone = standalone
         overrides = getattr(self, '_parameter_overrides', {})
@@ -190,13 +286,19 @@ class RecorderNode(FlexarmNode):
         self.received = 0
         self.written = 0
         self.dropped = 0
+        self.batches = 0
+        self.dispatched = 0
         self._failed_drops = 0
         self.failure = None
         self._last_dropped = 0
         self._queue = queue.SimpleQueue()
+        self._carry = []
         self._stopped = False
+        self._stop_event = threading.Event()
         self._thread = None
+        self._drain_thread = None
         self._sim_ns = 0
+        self._clock_set_ns = 0
         self._use_sim = False
         self._clock_tracker = None
         try:
@@ -209,7 +311,7 @@ class RecorderNode(FlexarmNode):
         if scenario.strip():
             metadata['scenario'] = scenario
         self.writer.add_metadata('flexarm', metadata)
-        self._thread = threading.Thread(target=self._drain, name='recorder-writer',
+        self._thread = threading.Thread(target=self._write_loop, name='recorder-writer',
                                         daemon=True)
         self._thread.start()
         self._wall = steady_clock()
@@ -223,8 +325,31 @@ class RecorderNode(FlexarmNode):
             f'all topics of {self.namespace}, ' + ', '.join(GLOBAL_TOPICS)
         self.get_logger().info(f'recording {what} to {self.path} '
                                f"({values['compression']}, chunks of {values['chunk_size']} "
-                               f'bytes)')
+                               f"bytes, drained every {values['drain_period']:g} s)")
         self.discover()
+        self._drain_thread = threading.Thread(target=self._drain_loop, name='recorder-drain',
+                                              daemon=True)
+        self._drain_thread.start()
+
+    # ------------------------------------------------------------------ executor
+
+    @property
+    def subscriptions(self):
+        """
+        The subscriptions an executor dispatches: not the drained ones.
+
+        Every rclpy executor enumerates a node's subscriptions through this
+        property; the drained ones (their callback is a :class:`_Drained`)
+        and the ``/clock`` subscription of rclpy's ``TimeSource`` (the drain
+        sets the node clock) are left out. All of them are still the node's:
+        ``destroy_subscription`` and ``destroy_node`` destroy them.
+        """
+        for sub in Node.subscriptions.fget(self):
+            callback = sub.callback
+            if isinstance(callback, _Drained) or \
+                    isinstance(getattr(callback, '__self__', None), TimeSource):
+                continue
+            yield sub
 
     # ------------------------------------------------------------------ parameters
 
@@ -257,7 +382,7 @@ class RecorderNode(FlexarmNode):
         return path
 
     def apply_parameters(self, changed):
-        """Take a new ``discovery_period`` into use."""
+        """Take a new ``discovery_period`` into use (``drain_period``: at the next batch)."""
         if 'discovery_period' in changed:
             self.destroy_timer(self.discovery_timer)
             self.discovery_timer = self.create_timer(
@@ -314,6 +439,8 @@ class RecorderNode(FlexarmNode):
             needed = _qos_needed(infos)
             if rec.qos != needed and self._weaker(needed, rec.qos):
                 self._subscribe(rec, needed)
+        if Topics.CLOCK in self._records and self._clock_tracker is not None:
+            self._drop_clock_tracker()  # the recorded /clock gives the sim time now
         return added
 
     @staticmethod
@@ -360,14 +487,20 @@ class RecorderNode(FlexarmNode):
         reliability, durability = qos
         profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.depth,
                              reliability=reliability, durability=durability)
-        if rec.subscription is not None:
-            self.get_logger().info(f'{rec.name}: a new publisher needs '
-                                   f'{reliability.name.lower()}/{durability.name.lower()}; '
-                                   f'subscribing again')
-            self.destroy_subscription(rec.subscription)
-        rec.qos = qos
-        rec.subscription = self.create_subscription(
-            rec.msg_class, rec.name, self._callback(rec), profile, raw=True)
+        with self._take_lock:  # the drain thread is between two batches
+            old = rec.subscription
+            if old is not None:
+                self.get_logger().info(f'{rec.name}: a new publisher needs '
+                                       f'{reliability.name.lower()}/{durability.name.lower()}; '
+                                       f'subscribing again')
+                self._take(rec, self._carry)  # what the old one holds goes in the next batch
+                rec.subscription = None
+                self.destroy_subscription(old)
+            else:
+                self._drained.append(rec)
+            rec.qos = qos
+            rec.subscription = self.create_subscription(
+                rec.msg_class, rec.name, _Drained(rec, self), profile, raw=True)
         self.get_logger().debug(f'recording {rec.name} ({rec.type_name}, '
                                 f'{reliability.name.lower()}, {durability.name.lower()})')
 
@@ -380,77 +513,169 @@ class RecorderNode(FlexarmNode):
         return {name: rec.subscription.get_publisher_count()
                 for name, rec in self._records.items() if rec.subscription is not None}
 
-    # ------------------------------------------------------------------ recording
+    # ------------------------------------------------------------------ sim time
 
     def _update_time_mode(self):
         """
-        Follow ``use_sim_time``: the callbacks' clock is ``/clock`` or the system time.
+        Follow ``use_sim_time``: stamp with ``/clock`` or with the system time.
 
-        ``Clock.now()`` costs tens of microseconds; the node clock's time is
-        the system time without sim time, and the latest ``/clock`` with it.
-        That one comes from the recorded ``/clock``, or, when ``/clock`` is
-        not recorded, from a subscription of its own (not recorded).
+        With sim time, the time comes from the recorded ``/clock``, or, when
+        ``/clock`` is not recorded, from a drained subscription of its own
+        (not recorded).
         """
         active = self.get_clock().ros_time_is_active
         if active and self._clock_tracker is None and Topics.CLOCK not in self._records:
-            self._clock_tracker = self.create_subscription(
-                Clock, Topics.CLOCK, self._clock_callback,
-                QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                           reliability=ReliabilityPolicy.BEST_EFFORT), raw=True)
+            rec = _Topic(Topics.CLOCK, 'rosgraph_msgs/msg/Clock', True, recorded=False)
+            rec.msg_class = Clock
+            profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=self.depth,
+                                 reliability=ReliabilityPolicy.BEST_EFFORT)
+            with self._take_lock:
+                rec.subscription = self.create_subscription(
+                    Clock, Topics.CLOCK, _Drained(rec, self), profile, raw=True)
+                self._drained.append(rec)
+            self._clock_tracker = rec
         self._use_sim = active
 
-    def _clock_callback(self, data):
-        """Keep the latest ``/clock`` time (``/clock`` not recorded)."""
-        if len(data) >= 12:
-            sec, nsec = (_LE if data[1] == 1 else _BE).unpack_from(data, 4)
-            self._sim_ns = sec * 1_000_000_000 + nsec
+    def _drop_clock_tracker(self):
+        rec = self._clock_tracker
+        with self._take_lock:
+            self._take(rec, self._carry)
+            self._drained.remove(rec)
+            sub, rec.subscription = rec.subscription, None
+        self._clock_tracker = None
+        try:
+            self.destroy_subscription(sub)
+        except Exception:  # noqa: B902 - best effort at shutdown
+            pass
 
-    def _callback(self, rec):
-        put = self._queue.put
-        topic = rec.name
-        stamped = rec.stamped
-        is_clock = topic == Topics.CLOCK
-        limit = self.queue_size
+    # ------------------------------------------------------------------ drain
 
-        def callback(data):
+    @staticmethod
+    def _take(rec, out):
+        """Append ``(received_timestamp, bytes, rec)`` of each message ``rec`` holds to ``out``."""
+        sub = rec.subscription
+        if sub is None:
+            return
+        handle = sub.handle
+        cls = rec.msg_class
+        append = out.append
+        try:
+            with handle:
+                take = handle.take_message
+                while True:
+                    msg = take(cls, True)
+                    if msg is None:
+                        break
+                    append((msg[1]['received_timestamp'], msg[0], rec))
+        except InvalidHandle:  # destroyed meanwhile
+            pass
+
+    def _drain_loop(self):
+        """Drain thread: a batch every ``drain_period``; at the stop, a last one."""
+        wait = self._stop_event.wait
+        log = self.get_logger()
+        while True:
+            final = wait(self.param_values['drain_period'])
+            try:
+                self.drain(final)
+            except Exception as exc:  # noqa: B902 - the drain goes on; the reason is logged
+                log.error(f'drain failed: {type(exc).__name__}: {exc}',
+                          throttle_duration_sec=_WARN_THROTTLE)
+            if final:
+                break
+        self._queue.put(None)
+
+    def drain(self, final=False):
+        """
+        Take one batch from every drained subscription, stamp it, queue it for the writer.
+
+        Parameters
+        ----------
+        final : bool
+            The last batch: what was received after its start is not kept back.
+
+        Returns
+        -------
+        int
+            Messages queued.
+
+        """
+        start = time.time_ns()
+        with self._take_lock:
+            items = self._carry
+            self._carry = []
+            for rec in self._drained:
+                self._take(rec, items)
+        stray = self._stray
+        while stray:
+            items.append(stray.popleft())
+        if not items:
+            return 0
+        items.sort(key=_RECEIVED)  # stable: each topic's run stays in its order
+        if not final:
+            cut = bisect.bisect_right(items, start, key=_RECEIVED)
+            if cut < len(items):
+                with self._take_lock:  # _subscribe may have put some there meanwhile
+                    self._carry.extend(items[cut:])
+                del items[cut:]
+        use_sim = self._use_sim
+        sim_ns = self._sim_ns
+        room = self.queue_size - self.queued
+        batch = []
+        append = batch.append
+        dropped = 0
+        for received_ns, data, rec in items:
             pub_ns = None
-            if stamped and len(data) >= 12:
-                sec, nsec = (_LE if data[1] == 1 else _BE).unpack_from(data, 4)
-                stamp = sec * 1_000_000_000 + nsec
-                if is_clock:
-                    self._sim_ns = stamp
+            if rec.stamped and len(data) >= 12:
+                stamp = _stamp_ns(data)
+                if rec.is_clock:
+                    sim_ns = stamp
                 if stamp > 0:
                     pub_ns = stamp
-            log_ns = self._sim_ns if self._use_sim else time.time_ns()
-            if pub_ns is None:
-                pub_ns = log_ns
-            if self.received - self.written - self._failed_drops >= limit:
-                self.dropped += 1
-                return
-            self.received += 1
+            if not rec.recorded:
+                continue
+            if use_sim:
+                log_ns = sim_ns if sim_ns or pub_ns is None else pub_ns
+            else:
+                log_ns = received_ns or start
+            if len(batch) >= room:
+                dropped += 1
+                continue
+            append((rec.name, data, log_ns, log_ns if pub_ns is None else pub_ns))
             rec.received += 1
-            put((topic, data, log_ns, pub_ns))
-        return callback
+        self._sim_ns = sim_ns
+        if use_sim and sim_ns != self._clock_set_ns:
+            self._clock_set_ns = sim_ns
+            self.get_clock().set_ros_time_override(Time(nanoseconds=sim_ns,
+                                                        clock_type=ClockType.ROS_TIME))
+        self.dropped += dropped
+        self.batches += 1
+        if batch:
+            self.received += len(batch)
+            self._queue.put(batch)
+        return len(batch)
 
-    def _drain(self):
-        """Writer thread: write the queued messages until the stop marker."""
+    def _write_loop(self):
+        """Writer thread: write the queued batches until the stop marker."""
         get = self._queue.get
+        write = self.writer.write
         while True:
-            item = get()
-            if item is None:
+            batch = get()
+            if batch is None:
                 break
             if self.failure is not None:
-                self._failed_drops += 1
+                self._failed_drops += len(batch)
                 continue
-            topic, data, log_ns, pub_ns = item
+            done = 0
             try:
-                self.writer.write(topic, data, log_ns, pub_ns)
+                for topic, data, log_ns, pub_ns in batch:
+                    write(topic, data, log_ns, pub_ns)
+                    done += 1
             except (BagError, OSError, ValueError) as exc:
                 self.failure = f'writing {self.path} failed: {exc}'
-                self._failed_drops += 1
+                self._failed_drops += len(batch) - done
                 self.get_logger().error(f'{self.failure}; the following messages are lost')
-                continue
-            self.written += 1
+            self.written += done
 
     @property
     def queued(self):
@@ -487,7 +712,9 @@ class RecorderNode(FlexarmNode):
 
     def stop(self):
         """
-        End the recording: no more subscriptions, drain the queue, close the file; idempotent.
+        End the recording: a last batch, the queue written, no more subscriptions, the file closed.
+
+        Idempotent.
 
         Returns
         -------
@@ -500,26 +727,27 @@ class RecorderNode(FlexarmNode):
         self._stopped = True
         if self.standalone:
             _ignore_signals()
-        if self._clock_tracker is not None:
-            try:
-                self.destroy_subscription(self._clock_tracker)
-            except Exception:  # noqa: B902 - best effort at shutdown
-                pass
-            self._clock_tracker = None
-        for rec in self._records.values():
-            if rec.subscription is not None:
-                try:
-                    self.destroy_subscription(rec.subscription)
-                except Exception:  # noqa: B902 - best effort at shutdown
-                    pass
-                rec.subscription = None
         log = self._stop_logger()
+        self._stop_event.set()
+        if self._drain_thread is not None:
+            self._drain_thread.join(_DRAIN_TIMEOUT)
+        elif self._thread is not None:
+            self._queue.put(None)  # __init__ failed before the drain started
         if self._thread is not None:
-            self._queue.put(None)
             self._thread.join(_DRAIN_TIMEOUT)
             if self._thread.is_alive():
                 log.error(f'the writer did not drain the queue within {_DRAIN_TIMEOUT:g} s; '
                           f'{self.queued} messages lost')
+        with self._take_lock:
+            drained, self._drained = self._drained, []
+        for rec in drained:
+            sub, rec.subscription = rec.subscription, None
+            if sub is not None:
+                try:
+                    self.destroy_subscription(sub)
+                except Exception:  # noqa: B902 - best effort at shutdown
+                    pass
+        self._clock_tracker = None
         try:
             self.writer.close()
         except (BagError, OSError, ValueError) as exc:
