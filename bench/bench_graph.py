@@ -30,6 +30,18 @@ Prints, in one run (variants compared in one invocation run alternately,
   minus ``dt``; the plant does not expose them itself). The realtime runs
   are separate processes with the collector off (``/diagnostics`` only), so
   that it does not take CPU from the loop;
+* ``--floor`` (on unless ``--no-floor``): the floor of those figures, the
+  simplest rclpy programs doing the same job on this machine at the same
+  moment (``bench/floor.py``: bare raw-bytes processes plant -> observer ->
+  controller -> plant, ``--floor-chains`` minimal, full message volume with a
+  monitor, and full volume with a naive recording process), run in the same
+  rounds as the graph's variants, with the environment the graph's nodes
+  get; a table at the end gives each figure of the graph beside the floor's
+  and the ratio graph / floor. The floor's realtime latency is the plant's
+  command receive time minus its publish time of the sample (the graph's:
+  minus the probe's receive time of the encoders), over the steps after a
+  warm-up (a fifth of the run, at most 1 s); ``--floor-busy-core`` adds the
+  floor chains with one core kept busy by an unrelated process;
 * ``--micro``: the per-message costs behind those figures, in this process:
   building a JointState versus refilling a kept one, publishing, taking
   (deserializing into Python), one publish-take-callback round per
@@ -43,6 +55,7 @@ Usage::
     python bench/bench_graph.py --skip-lockstep --rates 500 1000 --node-executors events
     python bench/bench_graph.py --micro --skip-lockstep --skip-realtime
     python bench/bench_graph.py --baseline /tmp/flexarm-head   # A/B against another checkout
+    python bench/bench_graph.py --rates 1000 --floor-chains minimal full --floor-busy-core
 
 The machine's load average is printed with the figures: on a shared 2-core
 machine they move with whatever else runs.
@@ -75,6 +88,9 @@ from flexarm_ros.nodes.common import (
     SENSOR_QOS, steady_clock, Topics)
 from flexarm_ros.orchestrator import (
     DEFAULT_EXECUTOR, EXECUTORS, GraphRun, normalize_namespace, ros_environment, RunOptions)
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import floor  # noqa: E402, I100 - bench/floor.py, the floor baselines (bench/ is no package)
 
 RATES = (250, 500, 1000, 2000)
 #: A realtime run counts only if the plant's timer kept this share of real time.
@@ -294,8 +310,46 @@ def lockstep_variants(node_executors, executors, baseline=None, experiments=Fals
     return out
 
 
-def lockstep(seconds, variants, rounds, stream):
-    """Lockstep throughput and CPU per step of every variant, ``rounds`` times; returns rows."""
+def floor_variants(chains, busy_core=False):
+    """
+    List the floor configurations: ``(label, chain, busy)``.
+
+    Parameters
+    ----------
+    chains : sequence of str
+        Keys of :data:`floor.CHAINS`.
+    busy_core : bool
+        Also each chain with one core kept busy by another process.
+
+    """
+    out = [(f'floor: {chain}', chain, False) for chain in chains]
+    if busy_core:
+        out += [(f'floor: {chain}, busy core', chain, True) for chain in chains]
+    return out
+
+
+def _floor_run(label, chain, busy, mode, seconds, rate, rnd):
+    """Run one floor chain in the environment of the graph's nodes; returns a row."""
+    load = os.getloadavg()[0]
+    row = {'variant': label, 'floor': True, 'chain': chain, 'busy_core': busy, 'round': rnd,
+           'load_before': round(load, 2), 'error': None}
+    try:
+        res = floor.run_floor(chain, mode, seconds, env=ros_environment(None), busy=busy,
+                              rate_hz=rate, warmup_s=min(1.0, seconds / 5))
+    except (floor.FloorError, OSError) as exc:
+        row['error'] = f'{type(exc).__name__}: {exc}'
+        return row
+    row.update(res)
+    return row
+
+
+def lockstep(seconds, variants, rounds, stream, floors=()):
+    """
+    Lockstep throughput and CPU per step of every variant, ``rounds`` times; returns rows.
+
+    The floor chains ``floors`` (see :func:`floor_variants`) run in each round
+    after the graph's variants, for as many simulated seconds.
+    """
     rows = []
     for rnd in range(rounds):
         for i, (label, mode, executor, env, python, extra) in enumerate(variants):
@@ -318,7 +372,31 @@ def lockstep(seconds, variants, rounds, stream):
                          f"timeouts {row['step_timeouts']}   load {load:.1f}"
                          + _cpu_text(cpu) + (f'   ERROR {error}' if error else '') + '\n')
             stream.flush()
+        for label, chain, busy in floors:
+            row = _floor_run(label, chain, busy, 'lockstep', seconds, 1000, rnd)
+            row['sim_s_per_wall_s'] = row.get('real_time_factor', float('nan'))
+            rows.append(row)
+            stream.write(f"  {label:<40} {row['sim_s_per_wall_s']:7.3f} x   "
+                         f"timeouts {row.get('timeouts')}   load {row['load_before']:.1f}"
+                         + _floor_cpu_text(row) + _floor_error(row) + '\n')
+            stream.flush()
     return rows
+
+
+def _floor_cpu_text(row):
+    """CPU per step of a floor row's processes, and what its recorder lost."""
+    cpu = row.get('cpu_ms_per_step') or {}
+    text = ''
+    if cpu:
+        text = f'   CPU ms/step: total {sum(cpu.values()):.2f} (' + ' '.join(
+            f'{name} {value:.2f}' for name, value in cpu.items()) + ')'
+    if 'recorder_lost_pct' in row:
+        text += f"   recorder lost {row['recorder_lost_pct']:.2f} %"
+    return text
+
+
+def _floor_error(row):
+    return f"   ERROR {row['error']}" if row.get('error') else ''
 
 
 def _summary(rows, key, group='variant'):
@@ -331,8 +409,14 @@ def _summary(rows, key, group='variant'):
     return {name: float(np.median(values)) for name, values in out.items()}
 
 
-def realtime(seconds, rates, variants, rounds, stream):
-    """Realtime miss share, achieved rate, latency and timer jitter per rate; returns rows."""
+def realtime(seconds, rates, variants, rounds, stream, floors=()):
+    """
+    Realtime miss share, achieved rate, latency and timer jitter per rate; returns rows.
+
+    The floor chains ``floors`` (see :func:`floor_variants`) run at each rate
+    in each round after the graph's variants, for as many seconds; a floor's
+    ``missed_percent`` is its share of late or missing commands.
+    """
     rows = []
     for rate in rates:
         dt = 1.0 / rate
@@ -372,6 +456,23 @@ def realtime(seconds, rates, variants, rounds, stream):
                     f"{row.get('period_jitter_p50_ms', nan):6.3f} p99 "
                     f"{row.get('period_jitter_p99_ms', nan):6.3f} ms   load {load:.1f}"
                     + (f'   ERROR {error}' if error else '') + '\n')
+                stream.flush()
+            for label, chain, busy in floors:
+                row = _floor_run(label, chain, busy, 'realtime', seconds, rate, rnd)
+                row['rate_hz'] = rate
+                row['missed_percent'] = row.get('late_or_missing_pct', float('nan'))
+                row.setdefault('real_time_factor', float('nan'))
+                rows.append(row)
+                nan = float('nan')
+                stream.write(
+                    f"  {label:<18} {rate:5d} Hz   missed {row['missed_percent']:6.2f} % of "
+                    f"{row.get('steps_measured', 0):6d} steps   timer "
+                    f"{row['real_time_factor']:.3f} x real time   latency p50 "
+                    f"{row.get('latency_p50_ms', nan):6.3f} p99 "
+                    f"{row.get('latency_p99_ms', nan):7.3f} ms   (late "
+                    f"{row.get('late_pct', nan):.2f} %, missing {row.get('missing_pct', nan):.2f}"
+                    f" %)   load {row['load_before']:.1f}"
+                    + _floor_cpu_text(row) + _floor_error(row) + '\n')
                 stream.flush()
     return rows
 
@@ -542,6 +643,73 @@ def micro(stream, n=3000, rate=1000.0, seconds=3.0):
     return out
 
 
+def _ratio(graph, base):
+    if base is None or graph is None or not np.isfinite(base) or base == 0:
+        return float('nan')
+    return graph / base
+
+
+def floor_table(result, stream):
+    """
+    Print each figure of the graph beside the floor chains' and the ratios graph / floor.
+
+    Parameters
+    ----------
+    result : dict
+        The benchmark's result, with the rows of ``lockstep`` and ``realtime``.
+    stream : file
+        Where the table goes.
+
+    Returns
+    -------
+    list of dict
+        One per figure and graph variant: ``metric, variant, graph`` and, per
+        floor variant, ``floor`` and ``ratio`` (medians over the rounds).
+
+    """
+    metrics = []  # (label, rows, key)
+    if result.get('lockstep'):
+        metrics.append(('lockstep, x real time', result['lockstep'], 'sim_s_per_wall_s'))
+    rt = result.get('realtime') or []
+    for rate in sorted({r['rate_hz'] for r in rt}):
+        rows = [r for r in rt if r['rate_hz'] == rate]
+        metrics += [(f'{rate} Hz, missed %', rows, 'missed_percent'),
+                    (f'{rate} Hz, latency p50 ms', rows, 'latency_p50_ms'),
+                    (f'{rate} Hz, latency p99 ms', rows, 'latency_p99_ms')]
+    floors = list(dict.fromkeys(r['variant'] for _, rows, _ in metrics for r in rows
+                                if r.get('floor')))
+    names = [label.replace('floor: ', '') for label in floors]
+    width = max([16] + [len(n) + 2 for n in names])
+    stream.write('graph vs floor (medians over rounds; ratio = graph / floor; missed % = '
+                 'late or missing commands):\n')
+    stream.write(f"  {'figure':<24} {'graph variant':<34} {'graph':>8}"
+                 + ''.join(f' | {n:>{width - 8}} {"ratio":>7}' for n in names) + '\n')
+    table = []
+    for label, rows, key in metrics:
+        med = _summary(rows, key)
+        for variant, graph in med.items():
+            if variant in floors:
+                continue
+            entry = {'metric': label, 'variant': variant, 'graph': graph, 'floors': {}}
+            line = f'  {label:<24} {variant:<34} {graph:8.3f}'
+            for name in floors:
+                base = med.get(name)
+                ratio = _ratio(graph, base)
+                entry['floors'][name] = {'floor': base, 'ratio': ratio}
+                base_text = f'{base:.3f}' if base is not None else '-'
+                line += f' | {base_text:>{width - 8}} {ratio:7.2f}'
+            table.append(entry)
+            stream.write(line + '\n')
+        if not any(v not in floors for v in med):
+            line = f"  {label:<24} {'(no graph figure)':<34} {'-':>8}"
+            for name in floors:
+                base = med.get(name)
+                line += f" | {(f'{base:.3f}' if base is not None else '-'):>{width - 8}} {'':>7}"
+            stream.write(line + '\n')
+    stream.flush()
+    return table
+
+
 def main(argv=None):
     """Run the benchmark and print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -569,6 +737,15 @@ def main(argv=None):
                         help='also measure the per-message costs and timer lateness')
     parser.add_argument('--skip-lockstep', action='store_true')
     parser.add_argument('--skip-realtime', action='store_true')
+    parser.add_argument('--floor', action=argparse.BooleanOptionalAction, default=True,
+                        help='also run the floor chains of bench/floor.py in the same rounds '
+                             'and print the ratios graph / floor (default: on)')
+    parser.add_argument('--floor-chains', nargs='+', choices=list(floor.CHAINS),
+                        default=list(floor.CHAINS),
+                        help='floor chains to run (default: all)')
+    parser.add_argument('--floor-busy-core', action='store_true',
+                        help='also run the floor chains with one core kept busy by another '
+                             'process')
     parser.add_argument('--json', metavar='FILE', help='also write the figures as JSON')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     for name in args.node_executors:
@@ -590,6 +767,7 @@ def main(argv=None):
               f'load average {os.getloadavg()[0]:.2f}; collector executor {DEFAULT_EXECUTOR}\n')
     result = {'cpus': os.cpu_count(), 'default_executor': DEFAULT_EXECUTOR,
               'load_average_start': os.getloadavg()}
+    floors = floor_variants(args.floor_chains, args.floor_busy_core) if args.floor else []
     if args.micro:
         out.write('per-message costs in one process (CPU us per call) and 1 kHz wall timer '
                   'lateness (ms):\n')
@@ -599,7 +777,7 @@ def main(argv=None):
                   f'dt = 1 ms, collector on unless said), sim s per wall s:\n')
         variants = lockstep_variants(args.node_executors, args.executors, baseline,
                                      args.experiments)
-        rows = lockstep(args.seconds, variants, args.rounds, out)
+        rows = lockstep(args.seconds, variants, args.rounds, out, floors)
         result['lockstep'] = rows
         result['lockstep_median'] = _summary(rows, 'sim_s_per_wall_s')
         if args.rounds > 1:
@@ -611,17 +789,19 @@ def main(argv=None):
                   f'jitter = encoders inter-arrival - dt):\n')
         variants = ([('baseline nodes', {}, baseline)] if baseline else []) + [
             (f'nodes on {name}', {EXECUTOR_ENV: name}, None) for name in args.node_executors]
-        rows = realtime(args.realtime_seconds, args.rates, variants, args.rounds, out)
+        rows = realtime(args.realtime_seconds, args.rates, variants, args.rounds, out, floors)
         result['realtime'] = rows
-        for label, _, _ in variants:
+        for label in [v[0] for v in variants] + [f[0] for f in floors]:
             # a plant whose timer falls behind sees few late commands: it must keep real time
-            ok = [r['rate_hz'] for r in rows if r['variant'] == label
-                  and r['missed_percent'] < 1.0 and not r['error']
+            ok = [r['rate_hz'] for r in rows if r['variant'] == label and not r['error']
+                  and r['missed_percent'] < 1.0
                   and r['real_time_factor'] >= MIN_REAL_TIME_FACTOR]
             best = max(ok) if ok else None
             result[f'highest_rate_under_1_percent_missed ({label})'] = best
             out.write(f'highest rate with < 1 % missed commands and the plant at >= '
                       f"{MIN_REAL_TIME_FACTOR} x real time ({label}): {best or 'none'} Hz\n")
+    if floors:
+        result['floor_comparison'] = floor_table(result, out)
     result['load_average_end'] = os.getloadavg()
     out.write(f'load average at the end {os.getloadavg()[0]:.2f}\n')
     if args.json:

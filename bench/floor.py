@@ -595,7 +595,9 @@ def _wait_for(lines, procs, want, timeout, on_line=None):
         if line is None:
             proc = procs[name]
             code = proc.proc.wait()
-            if not want(events):
+            done = any(e['role'] == name and e['event'] in ('result', 'report')
+                       for e in events)
+            if not done and not want(events):
                 raise FloorError(f'{name} exited with {code} early:\n{proc.stderr_tail()}')
             continue
         try:
