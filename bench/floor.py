@@ -50,7 +50,8 @@ environment the graph nodes get (``env=``; :mod:`bench_graph` passes its own
 ``os.environ``, which has the suite's profile). :func:`run_floor` then sets
 ``ROS_DOMAIN_ID`` (when ``domain_id`` is given) and
 ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` in it. Run from the command line,
-the floor uses the caller's environment as is (no suite profile unless set).
+the floor uses the caller's environment as is (no suite profile unless set, or
+``--suite-profile``).
 
 Usage::
 
@@ -477,6 +478,7 @@ def _role_main(args):
                       args.warmup_steps)
     else:
         role = _Role(node, spec, args.chain, args.mode, rate, args.work_iters)
+    code = 0
     try:
         ready = False
         started = False
@@ -486,6 +488,8 @@ def _role_main(args):
             executor.spin_once(timeout_sec=0.1 if started or not ready else 0.01)
             line = stdin.get()
             if line == 'eof':
+                _emit(event='stdin closed')
+                code = 3
                 break
             if not ready and role.connected():
                 ready = True
@@ -510,13 +514,17 @@ def _role_main(args):
                     _emit(event='report', role=args.role, received=role.received,
                           published=role.published, recorded=stored)
                     break
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        else:
+            _emit(event='context shut down')
+            code = 4
+    except (KeyboardInterrupt, ExternalShutdownException) as exc:
+        _emit(event='interrupted', reason=type(exc).__name__)
+        code = 130
     finally:
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         rclpy.try_shutdown()
-    return 0
+    return code
 
 
 # ----------------------------------------------------------------------------
@@ -536,6 +544,8 @@ class _Process:
 
     def __init__(self, name, argv, env, lines):
         self.name = name
+        self.tail = []
+        self.finished = False
         self.stderr = tempfile.TemporaryFile(mode='w+')
         self.proc = subprocess.Popen(argv, env=env, stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, stderr=self.stderr, text=True,
@@ -545,6 +555,7 @@ class _Process:
 
     def _read(self, lines):
         for line in self.proc.stdout:
+            self.tail = (self.tail + [line])[-3:]
             lines.put((self.name, line))
         lines.put((self.name, None))
 
@@ -595,10 +606,10 @@ def _wait_for(lines, procs, want, timeout, on_line=None):
         if line is None:
             proc = procs[name]
             code = proc.proc.wait()
-            done = any(e['role'] == name and e['event'] in ('result', 'report')
-                       for e in events)
-            if not done and not want(events):
-                raise FloorError(f'{name} exited with {code} early:\n{proc.stderr_tail()}')
+            if not proc.finished and not want(events):
+                last = [e['event'] for e in events if e['role'] == name][-3:]
+                raise FloorError(f'{name} exited with {code} early (its last events: {last}, '
+                                 f'last lines {proc.tail}):\n{proc.stderr_tail()}')
             continue
         try:
             event = json.loads(line)
@@ -607,6 +618,8 @@ def _wait_for(lines, procs, want, timeout, on_line=None):
         if not isinstance(event, dict) or 'event' not in event:
             continue
         event['role'] = event.get('role', name)
+        if event['event'] in ('result', 'report'):
+            procs[name].finished = True  # its exit is no failure
         if on_line is not None:
             on_line(event)
         events.append(event)
@@ -802,6 +815,10 @@ def main(argv=None):
     parser.add_argument('--busy-core', action='store_true',
                         help='keep one core busy with another process during each run')
     parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: inherited)')
+    parser.add_argument('--suite-profile', action='store_true',
+                        help="give the processes the Fast DDS profile of the suite's nodes "
+                             '(flexarm_ros.nodes.common.use_dds_profile; this process imports '
+                             'flexarm_ros for it, the role processes do not)')
     parser.add_argument('--rounds', type=int, default=1, help='repeat the runs alternately')
     parser.add_argument('--json', metavar='FILE', help='also write the results as JSON')
     # the role processes
@@ -815,16 +832,21 @@ def main(argv=None):
         args.chain = args.chain[0] if isinstance(args.chain, list) else args.chain
         args.mode = args.mode[0] if isinstance(args.mode, list) else args.mode
         return _role_main(args)
+    env = dict(os.environ)
+    if args.suite_profile:
+        from flexarm_ros.nodes.common import use_dds_profile
+        use_dds_profile(env)
     results = []
     print(f'floor: {os.cpu_count()} CPUs, ROS_DOMAIN_ID='
           f"{args.domain_id if args.domain_id is not None else os.environ.get('ROS_DOMAIN_ID')}"
           f', load average {os.getloadavg()[0]:.2f}, {calibrate_work(args.work_us)} '
-          f'iterations = {args.work_us:g} us of work per callback', flush=True)
+          f'iterations = {args.work_us:g} us of work per callback, Fast DDS profile '
+          f"{env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or 'none'}", flush=True)
     for _ in range(args.rounds):
         for mode in args.mode:
             for chain in args.chain:
                 try:
-                    res = run_floor(chain, mode, args.seconds, domain_id=args.domain_id,
+                    res = run_floor(chain, mode, args.seconds, domain_id=args.domain_id, env=env,
                                     busy=args.busy_core, rate_hz=args.rate,
                                     warmup_s=args.warmup, work_us=args.work_us)
                 except FloorError as exc:

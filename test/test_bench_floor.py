@@ -108,3 +108,38 @@ def test_calibrated_work_scales():
     n = floor.calibrate_work(25.0)
     assert n >= 1
     assert floor.calibrate_work(0) == 0
+
+
+class _FakeProcess:
+    """What :func:`floor._wait_for` uses of a :class:`floor._Process`."""
+
+    def __init__(self):
+        self.finished = False
+        self.tail = []
+        self.proc = self
+
+    def wait(self):
+        return 0
+
+    def stderr_tail(self):
+        return ''
+
+
+def test_exit_after_the_result_is_no_failure():
+    # regression: the plant exits after its result while the caller waits for the
+    # recorder's report; that exit was taken for an early one
+    procs = {'plant': _FakeProcess(), 'recorder': _FakeProcess()}
+    lines = floor.queue.Queue()
+    lines.put(('plant', '{"event": "result", "steps": 3}\n'))
+    events = floor._wait_for(lines, procs, lambda ev: any(e['event'] == 'result' for e in ev),
+                             5.0)
+    assert events[0]['role'] == 'plant'
+    lines.put(('plant', None))
+    lines.put(('recorder', '{"event": "report", "role": "recorder"}\n'))
+    events = floor._wait_for(lines, procs, lambda ev: len(ev) == 1, 5.0)
+    assert events[0]['event'] == 'report'
+    # a process that exits before its result still fails the run
+    lines.put(('recorder', None))
+    procs['recorder'].finished = False
+    with pytest.raises(floor.FloorError, match='recorder exited with 0 early'):
+        floor._wait_for(lines, procs, lambda ev: False, 5.0)
