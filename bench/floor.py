@@ -8,8 +8,14 @@ by a ``spin_once(timeout_sec=0.1)`` loop. Every subscription is raw
 is published from bytes serialized once (``Publisher.publish(bytes)``), with
 ``header.stamp`` (or the Clock's time) patched in place at CDR offset 4, so
 that the receiver knows which sample ``k`` it answers (``sec = k // rate``,
-``nanosec`` the rest). A callback that answers does a fixed Python workload
-calibrated once to ``work_us`` (default 25 us) of CPU.
+``nanosec`` the rest). A callback that answers does a fixed Python workload,
+:data:`WORK_ITERS` iterations of a loop (about 25 us on an idle core of this
+machine; ``work_us=`` calibrates the count instead). The count is fixed rather
+than calibrated per run: on this shared machine the time of one iteration
+moves by 2x with what runs beside it (a calibration gave 115 to 320
+iterations for 25 us), and the floor should do the same work in every run;
+each run reports the fastest time of its workload measured at its start
+(``work_us_fastest``).
 
 Chains (:data:`CHAINS`):
 
@@ -130,6 +136,9 @@ _TICK = os.sysconf('SC_CLK_TCK')
 _STAMP = struct.Struct('<iI')
 _counter = itertools.count()
 _work_iters = {}
+#: Iterations of the workload of an answering callback: 25 us on an idle core
+#: of the 2-core development machine (about 78 ns per iteration, CPython 3.11).
+WORK_ITERS = 320
 
 
 class FloorError(RuntimeError):
@@ -636,7 +645,8 @@ def _environment(env, domain_id):
 
 
 def run_floor(chain='minimal', mode='realtime', seconds=10.0, domain_id=None, env=None,
-              busy=False, rate_hz=1000, warmup_s=1.0, steps=None, work_us=25.0,
+              busy=False, rate_hz=1000, warmup_s=1.0, steps=None, work_iters=WORK_ITERS,
+              work_us=None,
               python=None, timeout=None):
     """
     Run one floor chain and return its figures.
@@ -664,8 +674,11 @@ def run_floor(chain='minimal', mode='realtime', seconds=10.0, domain_id=None, en
         CPU time per step is counted after the first tenth of the steps.
     steps : int, optional
         Number of samples; default ``seconds x rate_hz``.
-    work_us : float
-        CPU time of the workload of each answering callback [us].
+    work_iters : int
+        Iterations of the workload of each answering callback.
+    work_us : float, optional
+        Instead, calibrate the iterations to this CPU time [us] (see
+        :func:`calibrate_work`).
     python : str, optional
         Interpreter of the processes; default ``sys.executable``.
     timeout : float, optional
@@ -679,9 +692,13 @@ def run_floor(chain='minimal', mode='realtime', seconds=10.0, domain_id=None, en
         real_time_factor, wall_s, timeouts, published`` (per topic, by the
         plant), ``cpu_s_per_step`` and ``cpu_ms_per_step`` (per process, from
         ``/proc``, over the measured steps), ``reports`` (what each other
-        process received and published), ``work_iters``, ``work_us``; with a
+        process received and published), ``work_iters``, ``work_us_fastest``; with a
         recorder also ``recorder_received``, ``recorder_expected`` and
-        ``recorder_lost_pct``.
+        ``recorder_lost_pct``. The measured steps (``steps_measured``: the
+        lateness, latency and CPU figures) are those after the warm-up in
+        realtime, after the first tenth in lockstep (where the latency is the
+        round trip and ``real_time_factor`` counts every step). In realtime
+        ``real_time_factor`` is the rate the plant's timer kept.
 
     Raises
     ------
@@ -701,7 +718,8 @@ def run_floor(chain='minimal', mode='realtime', seconds=10.0, domain_id=None, en
         raise ValueError(f'steps: expected at least 2, got {steps}')
     warmup = (min(int(round(warmup_s * rate)), steps - 1) if mode == 'realtime'
               else steps // 10)
-    iters = calibrate_work(work_us)
+    iters = calibrate_work(work_us) if work_us is not None else int(work_iters)
+    work_fastest = min(_timed(iters) for _ in range(20)) * 1e6
     env = _environment(env, domain_id)
     python = python or sys.executable
     namespace = f'/floor_{os.getpid()}_{next(_counter)}'
@@ -750,7 +768,7 @@ def run_floor(chain='minimal', mode='realtime', seconds=10.0, domain_id=None, en
     result.pop('event', None)
     result.pop('role', None)
     out = {'chain': chain, 'mode': mode, 'busy': bool(busy), 'work_iters': iters,
-           'work_us': work_us}
+           'work_us_fastest': work_fastest}
     out.update(result)
     out['reports'] = {r['role']: {'received': r['received'], 'published': r['published']}
                       for r in reports}
@@ -810,8 +828,11 @@ def main(argv=None):
     parser.add_argument('--rate', type=int, default=1000, help='sample rate [Hz] (1 / dt)')
     parser.add_argument('--warmup', type=float, default=1.0,
                         help='realtime: seconds left out at the start (default: %(default)s)')
-    parser.add_argument('--work-us', type=float, default=25.0,
-                        help='CPU of each answering callback [us] (default: %(default)s)')
+    parser.add_argument('--work-iters', type=int, default=WORK_ITERS,
+                        help='iterations of the workload of each answering callback '
+                             '(default: %(default)s, about 25 us)')
+    parser.add_argument('--work-us', type=float,
+                        help='calibrate the workload to this CPU time [us] instead')
     parser.add_argument('--busy-core', action='store_true',
                         help='keep one core busy with another process during each run')
     parser.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: inherited)')
@@ -826,7 +847,6 @@ def main(argv=None):
     parser.add_argument('--namespace', default='/floor', help=argparse.SUPPRESS)
     parser.add_argument('--steps', type=int, help=argparse.SUPPRESS)
     parser.add_argument('--warmup-steps', type=int, default=0, help=argparse.SUPPRESS)
-    parser.add_argument('--work-iters', type=int, default=0, help=argparse.SUPPRESS)
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     if args.role:
         args.chain = args.chain[0] if isinstance(args.chain, list) else args.chain
@@ -837,10 +857,11 @@ def main(argv=None):
         from flexarm_ros.nodes.common import use_dds_profile
         use_dds_profile(env)
     results = []
+    iters = calibrate_work(args.work_us) if args.work_us is not None else args.work_iters
     print(f'floor: {os.cpu_count()} CPUs, ROS_DOMAIN_ID='
           f"{args.domain_id if args.domain_id is not None else os.environ.get('ROS_DOMAIN_ID')}"
-          f', load average {os.getloadavg()[0]:.2f}, {calibrate_work(args.work_us)} '
-          f'iterations = {args.work_us:g} us of work per callback, Fast DDS profile '
+          f', load average {os.getloadavg()[0]:.2f}, workload {iters} iterations '
+          f'(fastest {min(_timed(iters) for _ in range(20)) * 1e6:.1f} us now), Fast DDS profile '
           f"{env.get('FASTRTPS_DEFAULT_PROFILES_FILE') or 'none'}", flush=True)
     for _ in range(args.rounds):
         for mode in args.mode:
@@ -848,7 +869,7 @@ def main(argv=None):
                 try:
                     res = run_floor(chain, mode, args.seconds, domain_id=args.domain_id, env=env,
                                     busy=args.busy_core, rate_hz=args.rate,
-                                    warmup_s=args.warmup, work_us=args.work_us)
+                                    warmup_s=args.warmup, work_iters=iters)
                 except FloorError as exc:
                     print(f'  {chain} {mode}: ERROR {exc}', flush=True)
                     continue

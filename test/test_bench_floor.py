@@ -54,6 +54,7 @@ def test_minimal_lockstep():
     result = floor.run_floor('minimal', 'lockstep', steps=300, seconds=0.3)
     _check_common(result, 300, 'lockstep')
     assert result['steps_measured'] == 300 - result['warmup_steps'] == 270
+    assert result['work_iters'] == floor.WORK_ITERS and result['work_us_fastest'] > 0
     # lockstep: every command came (a retry after a timeout counts once)
     assert result['missing_pct'] == 0.0
     assert result['reports']['controller']['published']['torque_command'] >= 300
