@@ -124,6 +124,10 @@ CHAINS = {
     'full': _FULL,
     'full+recorder': dict(_FULL, recorder={'pub': (), 'sub': tuple(TOPICS), 'answer': None}),
 }
+#: The CPU-bound process of ``busy=True``: ``while True: pass``, in blocks, until
+#: its parent is gone (it outlives no crashed caller).
+BUSY_LOOP = ('import os\nparent = os.getppid()\nwhile os.getppid() == parent:\n'
+             '    for _ in range(1_000_000):\n        pass\n')
 #: Depth of every writer in lockstep (reliable) and of the recorder's readers.
 RELIABLE_DEPTH = 1000
 #: Depth of the best-effort writers and of the chain's readers.
@@ -731,7 +735,7 @@ def run_floor(chain='minimal', mode='realtime', seconds=10.0, domain_id=None, en
     busy_proc = None
     try:
         if busy:
-            busy_proc = subprocess.Popen([python, '-c', 'while True: pass'],
+            busy_proc = subprocess.Popen([python, '-c', BUSY_LOOP],
                                          stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                          stderr=subprocess.DEVNULL)
         for role in CHAINS[chain]:

@@ -62,8 +62,10 @@ def test_minimal_lockstep():
 
 @pytest.mark.slow
 def test_minimal_realtime():
-    result = floor.run_floor('minimal', 'realtime', seconds=1.0, warmup_s=0.2)
+    # with a busy core, so that the test also sees that process cleaned up
+    result = floor.run_floor('minimal', 'realtime', seconds=1.0, warmup_s=0.2, busy=True)
     _check_common(result, 1000, 'realtime')
+    assert result['busy'] is True
     assert result['steps_measured'] == 800
     for key in ('late_pct', 'missing_pct', 'late_or_missing_pct'):
         assert 0.0 <= result[key] <= 100.0, key
