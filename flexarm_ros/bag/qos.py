@@ -13,6 +13,7 @@ from rclpy.qos import (
 import yaml
 
 from flexarm_ros.bag.definitions import BagError
+from flexarm_ros.core.yamlsafe import safe_load
 
 __all__ = ['INFINITE_NS', 'qos_from_yaml', 'qos_to_dicts', 'qos_to_yaml']
 
@@ -165,7 +166,7 @@ def qos_from_yaml(text):
         if not text.strip():
             return []
         try:
-            items = yaml.safe_load(text)
+            items = safe_load(text, source='offered_qos_profiles')
         except yaml.YAMLError as exc:
             raise BagError(f'offered_qos_profiles is not valid YAML: {exc}') from None
     else:

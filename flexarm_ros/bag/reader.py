@@ -31,11 +31,15 @@ import yaml
 
 from flexarm_ros.bag.definitions import BagError, BagMessage, message_class, TopicInfo
 from flexarm_ros.bag.qos import qos_from_yaml
+from flexarm_ros.core.yamlsafe import excerpt, safe_load
 
 __all__ = ['BagReader', 'MCAP_MAGIC', 'open_bag']
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 """The 8 bytes every MCAP file starts and ends with."""
+
+#: Longest ``metadata.yaml`` of a rosbag2 directory read [characters].
+METADATA_MAX_BYTES = 16 << 20
 
 _FOOTER_AND_MAGIC = 1 + 8 + 20 + 8
 _U64 = 1 << 64
@@ -63,8 +67,65 @@ def _decompress(payload, compression, size):
 def _recover_hint(path):
     root, ext = os.path.splitext(path)
     fixed = f'{root}-recovered{ext or ".mcap"}'
-    return (f'repair it with `mcap recover {path} -o {fixed}`, or read what was flushed '
-            f'with open_bag(..., allow_truncated=True)')
+    return (f"read what was flushed with the tools' --allow-truncated option "
+            f'(open_bag(..., allow_truncated=True)), or repair it with the `mcap` CLI '
+            f'(https://github.com/foxglove/mcap, not installed with flexarm_ros): '
+            f'`mcap recover {path} -o {fixed}`')
+
+
+#: Fields of ``rosbag2_bagfile_information`` that are read, and their types.
+_META_FIELDS = (
+    ('storage_identifier', str),
+    ('compression_mode', str),
+    ('compression_format', str),
+    ('relative_file_paths', list),
+    ('topics_with_message_count', list),
+)
+#: Fields of a ``topic_metadata`` entry that are read, and their types.
+_TOPIC_META_FIELDS = (
+    ('name', str),
+    ('type', str),
+    ('serialization_format', str),
+    ('type_description_hash', str),
+    ('offered_qos_profiles', (str, list)),
+)
+
+
+def _type_name(types):
+    types = types if isinstance(types, tuple) else (types,)
+    names = {str: 'a string', list: 'a list', dict: 'a mapping'}
+    return ' or '.join(names.get(t, t.__name__) for t in types)
+
+
+def _check_metadata(info, meta_path):
+    """Raise :class:`BagError` unless the fields read from ``metadata.yaml`` have their types."""
+    where = f'{meta_path}: rosbag2_bagfile_information'
+    for name, kind in _META_FIELDS:
+        value = info.get(name)
+        if value is not None and not isinstance(value, kind):
+            raise BagError(f'{where}.{name}: expected {_type_name(kind)}, got '
+                           f'{excerpt(value)}')
+    for i, rel in enumerate(info.get('relative_file_paths') or []):
+        if not isinstance(rel, str) or not rel:
+            raise BagError(f'{where}.relative_file_paths[{i}]: expected a file name, got '
+                           f'{excerpt(rel)}')
+    for i, item in enumerate(info.get('topics_with_message_count') or []):
+        key = f'{where}.topics_with_message_count[{i}]'
+        if not isinstance(item, dict):
+            raise BagError(f'{key}: expected a mapping, got {excerpt(item)}')
+        count = item.get('message_count')
+        if count is not None and (isinstance(count, bool) or not isinstance(count, int)):
+            raise BagError(f'{key}.message_count: expected an integer, got {excerpt(count)}')
+        meta = item.get('topic_metadata')
+        if meta is None:
+            continue
+        if not isinstance(meta, dict):
+            raise BagError(f'{key}.topic_metadata: expected a mapping, got {excerpt(meta)}')
+        for name, kind in _TOPIC_META_FIELDS:
+            value = meta.get(name)
+            if value is not None and not isinstance(value, kind):
+                raise BagError(f'{key}.topic_metadata.{name}: expected {_type_name(kind)}, '
+                               f'got {excerpt(value)}')
 
 
 def _natural_key(name):
@@ -391,13 +452,14 @@ def _resolve_files(path):
     if os.path.isfile(meta_path):
         try:
             with open(meta_path, 'r', encoding='utf-8') as stream:
-                document = yaml.safe_load(stream)
+                document = safe_load(stream, source=meta_path, max_bytes=METADATA_MAX_BYTES)
         except (OSError, yaml.YAMLError, UnicodeDecodeError) as exc:
             raise BagError(f'cannot read {meta_path}: {exc}') from None
         info = document.get('rosbag2_bagfile_information') if isinstance(
             document, dict) else None
         if not isinstance(info, dict):
             raise BagError(f'{meta_path} has no rosbag2_bagfile_information mapping')
+        _check_metadata(info, meta_path)
         storage = info.get('storage_identifier', 'mcap')
         if storage not in ('mcap', '', None):
             raise BagError(

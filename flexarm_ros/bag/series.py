@@ -53,6 +53,7 @@ from flexarm_ros.core.perturbations import active_collisions, collision_force, c
 from flexarm_ros.core.perturbations import Collision as _PlantCollision
 from flexarm_ros.core.scenario import Collision, MAX_DURATION, scenario_from_dict, ScenarioError
 from flexarm_ros.core.simulator import SERIES
+from flexarm_ros.core.yamlsafe import safe_load
 from flexarm_ros.nodes.common import (
     joint_values, JOINTS, ns_from_stamp, STATE_NAMES, TIP_NAME, Topics)
 
@@ -209,7 +210,7 @@ def _scenario_from_metadata(meta, path, notes):
     if not text:
         return None
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text, source='the scenario text')
         return scenario_from_dict(data, source=f'{path} (flexarm metadata)')
     except (yaml.YAMLError, ScenarioError, TypeError, ValueError) as exc:
         detail = ' '.join(str(exc).split())

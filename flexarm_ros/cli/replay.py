@@ -180,12 +180,14 @@ def scenario_of_bag(reader):
 
     """
     from flexarm_ros.core.scenario import scenario_from_dict, ScenarioError
+    from flexarm_ros.core.yamlsafe import safe_load
     text = reader.metadata('flexarm').get('scenario')
     if not text:
         raise ReplayError('the bag has no recorded scenario (no flexarm metadata record); '
                           'write the parameter file from the scenario instead')
     try:
-        return scenario_from_dict(yaml.safe_load(text), source='the bag metadata')
+        return scenario_from_dict(safe_load(text, source='the bag metadata'),
+                                  source='the bag metadata')
     except (ScenarioError, yaml.YAMLError, ValueError) as exc:
         raise ReplayError(f'recorded scenario: {exc}') from None
 

@@ -14,6 +14,7 @@ import numbers
 import operator
 
 from flexarm_ros.core.params import ParameterError
+from flexarm_ros.core.yamlsafe import excerpt
 
 __all__ = [
     'MAX_EXPRESSION_LENGTH',
@@ -119,14 +120,15 @@ def parse_number(value, key):
     if isinstance(value, str):
         text = value.strip()
         if not text or len(text) > MAX_EXPRESSION_LENGTH:
-            raise ScenarioError(f'{key}: cannot parse {value!r} as a number', key)
+            raise ScenarioError(f'{key}: cannot parse {excerpt(value)} as a number', key)
         try:
             result = _evaluate(ast.parse(text, mode='eval'))
         except (_Reject, SyntaxError, ValueError, TypeError, RecursionError, MemoryError):
-            raise ScenarioError(f'{key}: cannot parse {value!r} as a number', key) from None
+            raise ScenarioError(f'{key}: cannot parse {excerpt(value)} as a number',
+                                key) from None
         except (ZeroDivisionError, OverflowError) as exc:
             raise ScenarioError(
-                f'{key}: cannot evaluate {value!r}: {exc}', key) from None
+                f'{key}: cannot evaluate {excerpt(value)}: {exc}', key) from None
     elif isinstance(value, numbers.Real) and not isinstance(value, bool) \
             and type(value).__name__ != 'bool_':
         try:
@@ -134,7 +136,7 @@ def parse_number(value, key):
         except OverflowError:
             result = math.inf
     else:
-        raise ScenarioError(f'{key}: expected a number, got {value!r}', key)
+        raise ScenarioError(f'{key}: expected a number, got {excerpt(value)}', key)
     if not math.isfinite(result):
         raise ScenarioError(f'{key}: must be finite, got {result!r}', key)
     return result

@@ -14,6 +14,8 @@ import os
 
 import yaml
 
+from flexarm_ros.core.yamlsafe import safe_load
+
 __all__ = [
     'CONFIG_DIR',
     'DEFAULT_CONFIG',
@@ -91,7 +93,7 @@ def load_config(path=None):
     path = DEFAULT_CONFIG if path is None else path
     try:
         with open(path, 'r', encoding='utf-8') as stream:
-            doc = yaml.safe_load(stream)
+            doc = safe_load(stream, source=path)
     except OSError as exc:
         raise ParameterError(f'cannot read parameter file {path!r}: {exc}') from exc
     except yaml.YAMLError as exc:

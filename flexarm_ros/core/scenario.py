@@ -33,6 +33,7 @@ import yaml
 from flexarm_ros.core.expr import parse_number, ScenarioError
 from flexarm_ros.core.params import (
     CONFIG_DIR, load_config, MODEL_KEYS, model_params, ParameterError)
+from flexarm_ros.core.yamlsafe import excerpt, safe_load, YamlLoadError
 
 __all__ = [
     'ActuatorFault',
@@ -122,10 +123,10 @@ def _fail(key, message):
 def _mapping(value, key):
     """Check that ``value`` is a mapping with string keys."""
     if not isinstance(value, dict):
-        raise _fail(key, f'expected a mapping, got {value!r}')
+        raise _fail(key, f'expected a mapping, got {excerpt(value)}')
     for name in value:
         if not isinstance(name, str):
-            raise _fail(_join(key, name), 'keys must be strings')
+            raise _fail(_join(key, excerpt(name, 40)), 'keys must be strings')
     return value
 
 
@@ -134,7 +135,7 @@ def _check_keys(value, key, allowed, required=()):
     _mapping(value, key)
     for name in value:
         if name not in allowed:
-            raise _fail(_join(key, name),
+            raise _fail(_join(key, _short_key(name, 40)),
                         f"unknown key (allowed: {', '.join(allowed)})")
     for name in required:
         if name not in value:
@@ -144,13 +145,13 @@ def _check_keys(value, key, allowed, required=()):
 def _bounded(number, key, gt=None, ge=None, lt=None, le=None):
     """Check the bounds of an already parsed number."""
     if gt is not None and not number > gt:
-        raise _fail(key, f'must be > {_fmt(gt)}, got {number!r}')
+        raise _fail(key, f'must be > {_fmt(gt)}, got {excerpt(number)}')
     if ge is not None and not number >= ge:
-        raise _fail(key, f'must be >= {_fmt(ge)}, got {number!r}')
+        raise _fail(key, f'must be >= {_fmt(ge)}, got {excerpt(number)}')
     if lt is not None and not number < lt:
-        raise _fail(key, f'must be < {_fmt(lt)}, got {number!r}')
+        raise _fail(key, f'must be < {_fmt(lt)}, got {excerpt(number)}')
     if le is not None and not number <= le:
-        raise _fail(key, f'must be <= {_fmt(le)}, got {number!r}')
+        raise _fail(key, f'must be <= {_fmt(le)}, got {excerpt(number)}')
     return number
 
 
@@ -171,7 +172,7 @@ def _sequence(value, key, what):
     if isinstance(value, np.ndarray):
         value = value.tolist()
     if not isinstance(value, (list, tuple)):
-        raise _fail(key, f'expected a list of {what}, got {value!r}')
+        raise _fail(key, f'expected a list of {what}, got {excerpt(value)}')
     return list(value)
 
 
@@ -186,11 +187,11 @@ def _numbers(value, key, count, **bounds):
 def _integer(value, key, choices=None, ge=None):
     """Check an integer (``bool`` and floats rejected)."""
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise _fail(key, f'expected an integer, got {value!r}')
+        raise _fail(key, f'expected an integer, got {excerpt(value)}')
     value = int(value)
     if choices is not None and value not in choices:
         allowed = ' or '.join(str(c) for c in choices)
-        raise _fail(key, f'must be {allowed}, got {value!r}')
+        raise _fail(key, f'must be {allowed}, got {excerpt(value)}')
     if ge is not None:
         _bounded(value, key, ge=ge)
     return value
@@ -199,9 +200,10 @@ def _integer(value, key, choices=None, ge=None):
 def _string(value, key, choices=None, what='value'):
     """Check a string, optionally one of ``choices``."""
     if not isinstance(value, str):
-        raise _fail(key, f'expected a string, got {value!r}')
+        raise _fail(key, f'expected a string, got {excerpt(value)}')
     if choices is not None and value not in choices:
-        raise _fail(key, f"unknown {what} {value!r} (expected one of {', '.join(choices)})")
+        raise _fail(key, f'unknown {what} {excerpt(value)} '
+                         f"(expected one of {', '.join(choices)})")
     return value
 
 
@@ -379,7 +381,7 @@ def _reference(value, key):
     for i in range(1, len(times)):
         if not times[i] > times[i - 1]:
             raise _fail(f'{tkey}[{i}]', f'times must be strictly increasing, got '
-                        f'{times[i]!r} after {times[i - 1]!r}')
+                        f'{excerpt(times[i])} after {excerpt(times[i - 1])}')
     positions = _sequence(value['positions'], pkey, 'positions')
     if len(positions) != len(times):
         raise _fail(pkey, f'expected {len(times)} positions (one per time), '
@@ -670,14 +672,16 @@ def _event(value, key, duration):
     _check_keys(value, key, _EVENT_KEYS[kind], required=('start',))
     start = _number(value['start'], _join(key, 'start'), ge=0.0)
     if not start < duration:
-        raise _fail(_join(key, 'start'), f'must be < duration = {duration!r}, got {start!r}')
+        raise _fail(_join(key, 'start'),
+                    f'must be < duration = {excerpt(duration)}, got {excerpt(start)}')
     end = value.get('end')
     if end is None:
         end = math.inf
     else:
         end = _number(end, _join(key, 'end'))
         if not end > start:
-            raise _fail(_join(key, 'end'), f'must be > start = {start!r}, got {end!r}')
+            raise _fail(_join(key, 'end'),
+                        f'must be > start = {excerpt(start)}, got {excerpt(end)}')
     if kind == 'actuator_fault':
         _check_keys(value, key, _EVENT_KEYS[kind], required=('motor', 'mode'))
         motor = _integer(value['motor'], _join(key, 'motor'), choices=(1, 2))
@@ -685,9 +689,9 @@ def _event(value, key, duration):
         extra = {}
         for name in ('efficiency', 'bias'):
             if mode == name and name not in value:
-                raise _fail(_join(key, name), f'required for mode {mode!r}')
+                raise _fail(_join(key, name), f'required for mode {excerpt(mode)}')
             if mode != name and name in value:
-                raise _fail(_join(key, name), f'not allowed for mode {mode!r}')
+                raise _fail(_join(key, name), f'not allowed for mode {excerpt(mode)}')
         if mode == 'efficiency':
             extra['efficiency'] = _number(value['efficiency'], _join(key, 'efficiency'),
                                           ge=0.0, le=1.0)
@@ -915,15 +919,20 @@ _DEPENDENT = {
 }
 
 
+def _short_key(text, limit=80):
+    """Shorten a key path for a message to at most ``limit`` characters."""
+    return text if len(text) <= limit else text[:limit - 3] + '...'
+
+
 def _split_path(dotted):
     """Split ``'events[1].force[0]'`` into ``['events', 1, 'force', 0]``."""
     if not isinstance(dotted, str) or not dotted:
-        raise ScenarioError(f'{dotted!r}: expected a dotted key path', str(dotted))
+        raise ScenarioError(f'{excerpt(dotted)}: expected a dotted key path', str(dotted))
     parts = []
     for segment in dotted.split('.'):
         match = _SEGMENT.match(segment.strip())
         if match is None:
-            raise ScenarioError(f'{dotted}: malformed key path', dotted)
+            raise ScenarioError(f'{_short_key(dotted)}: malformed key path', dotted)
         parts.append(match.group(1))
         parts += [int(i) for i in re.findall(r'\[(\d+)\]', match.group(2))]
     return parts
@@ -977,7 +986,7 @@ def _model_values(data, defaults):
     given = _mapping(data.get('model', {}), 'model')
     for name in given:
         if name not in MODEL_KEYS:
-            raise _fail(_join('model', name),
+            raise _fail(_join('model', _short_key(name, 40)),
                         f"unknown key (allowed: {', '.join(MODEL_KEYS)})")
     base = defaults.get('model') if isinstance(defaults, dict) else None
     base = base if isinstance(base, dict) else {}
@@ -1006,8 +1015,8 @@ def _build(data, defaults):
     dt = _number(data.get('dt', DEFAULT_DT), 'dt', ge=DT_RANGE[0], le=DT_RANGE[1])
     ratio = duration / dt
     if round(ratio) < 1 or abs(ratio - round(ratio)) > 1e-9 * ratio:
-        raise _fail('duration', f'{duration!r} s is not an integer multiple of '
-                                f'dt = {dt!r} s')
+        raise _fail('duration', f'{excerpt(duration)} s is not an integer multiple of '
+                                f'dt = {excerpt(dt)} s')
     x0 = _numbers(data['initial_state'], 'initial_state', 8)
     xhat0 = _numbers(data.get('observer_initial_state', [0.0] * 8),
                      'observer_initial_state', 8)
@@ -1085,45 +1094,15 @@ def scenario_from_dict(data, source='<dict>', defaults=None):
     return Scenario(source=source, **fields)
 
 
-def _check_duplicates(node, path):
-    """Raise on the first mapping that repeats a key, naming its key path."""
-    if isinstance(node, yaml.MappingNode):
-        seen = {}
-        for key_node, value_node in node.value:
-            if isinstance(key_node, yaml.ScalarNode):
-                if key_node.tag == 'tag:yaml.org,2002:merge':
-                    continue
-                ident = (key_node.tag, key_node.value)
-                where = _join(path, key_node.value)
-                line = key_node.start_mark.line + 1
-                if ident in seen:
-                    raise ScenarioError(
-                        f'{where}: duplicate key (lines {seen[ident]} and {line})', where)
-                seen[ident] = line
-                _check_duplicates(value_node, where)
-            else:
-                _check_duplicates(value_node, path)
-    elif isinstance(node, yaml.SequenceNode):
-        for i, item in enumerate(node.value):
-            _check_duplicates(item, f'{path}[{i}]')
-
-
-def _load_yaml(stream):
+def _load_yaml(stream, source=None):
     """
-    Parse one YAML document with the safe loader, rejecting duplicate keys.
+    Parse one YAML document with :func:`yamlsafe.safe_load`.
 
-    Returns ``None`` for an empty document; raises ``yaml.YAMLError`` on bad
-    YAML and :class:`ScenarioError` (without source) on a duplicate key.
+    Returns ``None`` for an empty document; raises
+    :class:`~flexarm_ros.core.yamlsafe.YamlLoadError` (a ``yaml.YAMLError``)
+    on bad YAML, an alias, deep nesting, a text too long or a duplicate key.
     """
-    loader = yaml.SafeLoader(stream)
-    try:
-        node = loader.get_single_node()
-        if node is None:
-            return None
-        _check_duplicates(node, '')
-        return loader.construct_document(node)
-    finally:
-        loader.dispose()
+    return safe_load(stream, source=source)
 
 
 def _resolve(path_or_name):
@@ -1131,6 +1110,8 @@ def _resolve(path_or_name):
     text = os.fspath(path_or_name)
     if os.path.isfile(text):
         return text, False
+    if text and os.path.isdir(text):
+        raise ScenarioError(f'{text}: is a directory, not a scenario file', text, text)
     if os.sep in text or '/' in text or not text:
         return text, False
     name = text if text.endswith(('.yaml', '.yml')) else f'{text}.yaml'
@@ -1164,17 +1145,19 @@ def load_scenario(path_or_name, defaults=None):
     path, by_name = _resolve(path_or_name)
     try:
         with open(path, 'r', encoding='utf-8') as stream:
-            data = _load_yaml(stream)
+            data = _load_yaml(stream, source=path)
     except FileNotFoundError:
         hint = f" (known scenarios: {', '.join(list_scenarios()) or 'none'})" \
             if by_name else ''
         raise ScenarioError(f'{path}: scenario file not found{hint}', path, path) from None
     except OSError as exc:
         raise ScenarioError(f'{path}: cannot read scenario file: {exc}', path, path) from None
+    except YamlLoadError as exc:
+        if exc.key is not None:  # a duplicate key: its path first
+            raise ScenarioError(f'{exc} (in {path})', exc.key, path) from None
+        raise ScenarioError(str(exc), path, path) from None
     except yaml.YAMLError as exc:
         raise ScenarioError(f'{path}: not valid YAML: {exc}', path, path) from None
-    except ScenarioError as exc:
-        raise ScenarioError(f'{exc} (in {path})', exc.key, path) from None
     if data is None:
         raise ScenarioError(f'{path}: scenario file is empty', path, path)
     if not isinstance(data, dict):
@@ -1236,15 +1219,16 @@ def apply_overrides(scenario, items):
     overrides = {}
     for item in items:
         if not isinstance(item, str) or '=' not in item:
-            raise ScenarioError(f'{item!r}: expected key=value', str(item))
+            raise ScenarioError(f'{excerpt(item)}: expected key=value', str(item))
         key, text = item.split('=', 1)
         key = key.strip()
         if not key:
-            raise ScenarioError(f'{item!r}: expected key=value', item)
+            raise ScenarioError(f'{excerpt(item)}: expected key=value', item)
         try:
-            value = _load_yaml(text)
-        except (yaml.YAMLError, ScenarioError) as exc:
+            value = _load_yaml(text, source='the value')
+        except yaml.YAMLError as exc:
             detail = ' '.join(str(exc).split())
-            raise ScenarioError(f'{key}: cannot parse value {text!r}: {detail}', key) from None
+            raise ScenarioError(f'{key}: cannot parse value {excerpt(text)}: {detail}',
+                                key) from None
         overrides[key] = value
     return scenario.with_overrides(overrides)

@@ -45,6 +45,7 @@ from flexarm_ros.core.params import load_config, MODEL_KEYS, model_params
 from flexarm_ros.core.scenario import (
     DEFAULT_DT, DT_RANGE, MAX_DURATION, PAPER_REFERENCE, scenario_from_dict)
 from flexarm_ros.core.simulator import Simulation
+from flexarm_ros.core.yamlsafe import safe_load
 
 __all__ = [
     'CLOCK_QOS',
@@ -755,7 +756,7 @@ def parse_events(text):
 
     """
     try:
-        data = yaml.safe_load(text) if text.strip() else []
+        data = safe_load(text, source='events') if text.strip() else []
     except yaml.YAMLError as exc:
         detail = ' '.join(str(exc).split())
         raise ValueError(f'events: not valid YAML: {detail}') from None

@@ -42,6 +42,7 @@ import yaml
 from flexarm_ros.core.scenario import (
     ActuatorFault, COLLISION_PRESETS, load_scenario, MAX_DURATION, scenario_from_dict,
     ScenarioError)
+from flexarm_ros.core.yamlsafe import safe_load
 from flexarm_ros.nodes.common import (
     CLOCK_QOS, EVENTS_QOS, FlexarmNode, ns_from_stamp, ParamSpec, parse_events, run,
     steady_clock, time_from_ns, Topics)
@@ -168,7 +169,7 @@ def normalize_events(data, what='events'):
     """
     if isinstance(data, str):
         try:
-            data = yaml.safe_load(data) if data.strip() else []
+            data = safe_load(data, source=what) if data.strip() else []
         except yaml.YAMLError as exc:
             detail = ' '.join(str(exc).split())
             raise ValueError(f'{what}: not valid YAML: {detail}') from None
