@@ -315,17 +315,18 @@ def main(argv=None):
                                        series['epsilon'], series['flag'])
         summary['recorded_detector'] = comparison
         lines.append(format_comparison(comparison))
-    sys.stdout.write('\n'.join(lines) + '\n')
-    sys.stdout.flush()
+    # The files first, then the summary, then what failed.
+    output_failed = False
     try:
         write_outputs(args, summary, series, scenario, events, note)
     except OSError as exc:
         _error(f'cannot write output: {exc}')
-        return 1
+        output_failed = True
+    sys.stdout.write('\n'.join(lines) + '\n')
+    sys.stdout.flush()
     if failure is not None:
         _error(failure)
-        return 1
-    return 0
+    return 1 if output_failed or failure is not None else 0
 
 
 if __name__ == '__main__':

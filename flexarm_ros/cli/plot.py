@@ -26,6 +26,7 @@ import sys
 
 import numpy as np
 
+from flexarm_ros.cli.output import write_figures
 from flexarm_ros.core.model import output_matrix
 from flexarm_ros.core.params import load_config, model_params
 from flexarm_ros.plotting import FIGURES
@@ -105,7 +106,9 @@ def plot_recording(recording, out_dir, name=None, formats=('png', 'svg')):
     series = dict(rec.series)
     if 'xhat' in series:
         series['yhat'] = np.asarray(series['xhat'])[:, :4] @ np.asarray(output_matrix(model)).T
-    paths = plot_run(series, rec.events, out_dir, name, formats=formats, threshold=threshold)
+    # Rendered next to the target and moved in: each file whole or not at all.
+    paths = write_figures(out_dir, lambda tmp: plot_run(series, rec.events, tmp, name,
+                                                        formats=formats, threshold=threshold))
     drawn = {os.path.basename(p)[len(name) + 1:].rsplit('.', 1)[0] for p in paths}
     return paths, [fig for fig in FIGURES if fig not in drawn]
 

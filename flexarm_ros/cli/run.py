@@ -244,6 +244,7 @@ def main(argv=None):
     series = result.series
     samples = len(series['t']) if series else 0
     recording = result.graph.get('recording')
+    output_failed = False  # the files first, then the summary, then what failed
     if samples:
         settings = run_settings(scenario, args.integrator, overrides)
         summary = summarize(series, sim.events, sim.dt, scenario.name, settings)
@@ -251,16 +252,16 @@ def main(argv=None):
         summary['error'] = result.error
         summary['graph'] = result.graph
         summary['wall_time'] = result.graph.get('wall_time')
-        sys.stdout.write(format_summary(summary) + '\n' + format_graph(result.graph) + '\n')
-        if recording is not None:
-            sys.stdout.write(format_recording(recording) + '\n')
-        sys.stdout.flush()
         try:
             write_outputs(args, summary, series, scenario, sim.events,
                           lambda text: _note(args, text))
         except OSError as exc:
             _error(f'cannot write output: {exc}')
-            return 1
+            output_failed = True
+        sys.stdout.write(format_summary(summary) + '\n' + format_graph(result.graph) + '\n')
+        if recording is not None:
+            sys.stdout.write(format_recording(recording) + '\n')
+        sys.stdout.flush()
     elif recording is not None:
         sys.stdout.write(format_recording(recording) + '\n')
         sys.stdout.flush()
@@ -274,7 +275,7 @@ def main(argv=None):
     if recording is not None and recording.get('error'):
         _error(f"recording {recording['path']}: {recording['error']}")
         return 1
-    return 0
+    return 1 if output_failed else 0
 
 
 if __name__ == '__main__':

@@ -30,6 +30,7 @@ import sys
 
 import numpy as np
 
+from flexarm_ros.cli.output import OutputError, write_atomic, write_figures
 from flexarm_ros.core.metrics import format_summary, summarize
 from flexarm_ros.core.model import output_matrix
 from flexarm_ros.core.scenario import (
@@ -107,7 +108,8 @@ def save_series(series, path):
 
     The CSV file has one header row (``t,x0,...,x7,xhat0,...``, see
     :func:`series_columns`) and one row per sample; integer and boolean
-    series are written as integers.
+    series are written as integers. The file is written whole or not at all
+    (:func:`~flexarm_ros.cli.output.write_atomic`).
 
     Raises
     ------
@@ -120,7 +122,8 @@ def save_series(series, path):
     path = os.fspath(path)
     suffix = os.path.splitext(path)[1].lower()
     if suffix == '.npz':
-        np.savez_compressed(path, **{k: np.asarray(v) for k, v in series.items()})
+        arrays = {k: np.asarray(v) for k, v in series.items()}
+        write_atomic(path, lambda tmp: np.savez_compressed(tmp, **arrays))
         return
     if suffix != '.csv':
         raise ValueError(f'--save: expected a .npz or .csv file, got {path!r}')
@@ -131,7 +134,8 @@ def save_series(series, path):
         width = 1 if arr.ndim == 1 else int(np.prod(arr.shape[1:]))
         kind = '%d' if arr.dtype.kind in 'biu' else '%.10g'
         fmt += [kind] * width
-    np.savetxt(path, matrix, fmt=fmt, delimiter=',', header=','.join(names), comments='')
+    write_atomic(path, lambda tmp: np.savetxt(tmp, matrix, fmt=fmt, delimiter=',',
+                                              header=','.join(names), comments=''))
 
 
 def run_settings(scenario, integrator, overrides=()):
@@ -202,26 +206,54 @@ def write_outputs(args, summary, series, scenario, events, note):
 
     Raises
     ------
-    OSError
-        If a file cannot be written.
+    OutputError
+        (an ``OSError``) If some outputs could not be written; it lists them.
+
+    Notes
+    -----
+    Each output is written whole or not at all (a temporary file next to it
+    and :func:`os.replace`, see :mod:`flexarm_ros.cli.output`) and
+    independently of the others: one that fails does not stop the next.
 
     """
-    if args.summary:
-        with open(args.summary, 'w', encoding='utf-8') as stream:
-            json.dump(summary, stream, indent=2, allow_nan=False)
-            stream.write('\n')
+    failures = []
+
+    def attempt(what, write):
+        try:
+            write()
+        except (OSError, ValueError) as exc:
+            failures.append((what, exc))
+
+    def write_summary():
+        text = json.dumps(summary, indent=2, allow_nan=False) + '\n'
+
+        def write(tmp):
+            with open(tmp, 'w', encoding='utf-8') as stream:
+                stream.write(text)
+        write_atomic(args.summary, write)
         note(f'wrote {args.summary}')
-    if args.save:
+
+    def write_series():
         save_series(series, args.save)
         note(f'wrote {args.save}')
-    if args.plot:
+
+    def write_plots():
         from flexarm_ros.plotting import plot_run
         plot_series = dict(series)
         plot_series['yhat'] = np.asarray(series['xhat'])[:, :4] @ \
             np.asarray(output_matrix(scenario.model)).T
-        paths = plot_run(plot_series, events, args.plot, scenario.name,
-                         threshold=scenario.monitor.threshold)
+        paths = write_figures(args.plot, lambda tmp: plot_run(
+            plot_series, events, tmp, scenario.name, threshold=scenario.monitor.threshold))
         note(f'wrote {len(paths)} figures to {args.plot}')
+
+    if args.summary:
+        attempt(f'--summary {args.summary}', write_summary)
+    if args.save:
+        attempt(f'--save {args.save}', write_series)
+    if args.plot:
+        attempt(f'--plot {args.plot}', write_plots)
+    if failures:
+        raise OutputError(failures)
 
 
 def _open_record(path):
@@ -351,9 +383,9 @@ def main(argv=None):
     summary['error'] = failure
     if status == 'ok':
         summary['wall_time'] = round(sim.wall_time, 3)
-    sys.stdout.write(format_summary(summary) + '\n')
-    sys.stdout.flush()
 
+    # The files first, then the summary, then what failed: a failure in one
+    # of them does not hide the others.
     output_failed = False
     try:
         write_outputs(args, summary, series, scenario, sim.events,
@@ -370,12 +402,11 @@ def main(argv=None):
         except (BagError, OSError) as exc:
             _error(f'cannot write the bag: {exc}')
             output_failed = True
-    if output_failed:
-        return 1
+    sys.stdout.write(format_summary(summary) + '\n')
+    sys.stdout.flush()
     if failure is not None:
         _error(failure)
-        return 1
-    return 0
+    return 1 if output_failed or failure is not None else 0
 
 
 if __name__ == '__main__':

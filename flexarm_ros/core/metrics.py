@@ -218,8 +218,12 @@ def summarize(series, events, dt, scenario_name='', settings=None,
         None), ``rms_tracking_error`` (2,) [rad] of the measured clamped
         angles against the reference, ``rms_estimation_error`` (8,) and
         ``max_estimation_error_after_convergence`` (8,) of ``x - xhat`` over
-        that window (None without a window), ``dls_fraction`` and
-        ``lambda_min`` (``min``, ``median``). Times are in seconds.
+        that window (None without a window or without a complete sample in
+        it), ``error_samples`` and ``error_samples_missing`` (``tracking``,
+        ``estimation``: the samples of the window used, and those left out
+        because a value is NaN or infinite, e.g. missing from a recording),
+        ``dls_fraction`` and ``lambda_min`` (``min``, ``median``). Times are
+        in seconds.
 
     """
     if not dt > 0.0:
@@ -294,7 +298,9 @@ def summarize(series, events, dt, scenario_name='', settings=None,
 def _errors(series, t, convergence, first_start, t_end):
     """RMS and max errors over [convergence, first event start)."""
     out = {'error_window': None, 'rms_tracking_error': None, 'rms_estimation_error': None,
-           'max_estimation_error_after_convergence': None}
+           'max_estimation_error_after_convergence': None,
+           'error_samples': {'tracking': 0, 'estimation': 0},
+           'error_samples_missing': {'tracking': 0, 'estimation': 0}}
     if convergence is None:
         return out
     stop = min(first_start, t_end)
@@ -302,16 +308,32 @@ def _errors(series, t, convergence, first_start, t_end):
     if not np.any(mask):
         return out
     out['error_window'] = [convergence, stop]
+    # Samples with a non-finite value (missing from a recording, or a diverged
+    # run) are left out of the errors and counted.
     if 'y' in series and 'ref' in series:
-        y = np.asarray(series['y'], dtype=float)[mask, :2]
-        ref = np.asarray(series['ref'], dtype=float)[mask, :2]
-        out['rms_tracking_error'] = _rms(y - ref)
+        err = (np.asarray(series['y'], dtype=float)[mask, :2]
+               - np.asarray(series['ref'], dtype=float)[mask, :2])
+        err, missing = _complete_rows(err)
+        out['error_samples']['tracking'] = int(err.shape[0])
+        out['error_samples_missing']['tracking'] = missing
+        if err.shape[0]:
+            out['rms_tracking_error'] = _rms(err)
     if 'x' in series and 'xhat' in series:
         err = (np.asarray(series['x'], dtype=float)[mask]
                - np.asarray(series['xhat'], dtype=float)[mask])
-        out['rms_estimation_error'] = _rms(err)
-        out['max_estimation_error_after_convergence'] = np.max(np.abs(err), axis=0)
+        err, missing = _complete_rows(err)
+        out['error_samples']['estimation'] = int(err.shape[0])
+        out['error_samples_missing']['estimation'] = missing
+        if err.shape[0]:
+            out['rms_estimation_error'] = _rms(err)
+            out['max_estimation_error_after_convergence'] = np.max(np.abs(err), axis=0)
     return out
+
+
+def _complete_rows(err):
+    """Rows of ``err`` (n, m) that are all finite, and the count of the others."""
+    finite = np.all(np.isfinite(err.reshape(err.shape[0], -1)), axis=1)
+    return err[finite], int(np.count_nonzero(~finite))
 
 
 def _observer_stats(series):
@@ -328,14 +350,30 @@ def _observer_stats(series):
 
 
 def _f(value, fmt='.3f', none='-'):
-    """Format a number or ``None``."""
-    return none if value is None else format(value, fmt)
+    """Format a number or ``None`` (also anything that is not a number)."""
+    if value is None:
+        return none
+    try:
+        return format(value, fmt)
+    except (TypeError, ValueError):
+        return str(value)
 
 
 def _vec(values, fmt='.3g'):
+    """Format a vector; ``None`` (a non-finite value in JSON) as ``-``."""
     if values is None:
         return '-'
-    return '[' + ', '.join(format(v, fmt) for v in values) + ']'
+    return '[' + ', '.join(_f(v, fmt) for v in values) + ']'
+
+
+def _missing_note(missing):
+    """`` (N samples missing, left out)`` for the error window, or ``''``."""
+    if not isinstance(missing, dict):
+        return ''
+    parts = [f'{count} {what}' for what, count in missing.items() if count]
+    if not parts:
+        return ''
+    return f" (samples missing, left out: {', '.join(parts)})"
 
 
 def format_summary(summary):
@@ -374,19 +412,20 @@ def format_summary(summary):
     if parts:
         lines.append('settings: ' + '; '.join(parts))
     switches = s.get('flag_switches') or []
-    text = ', '.join(f"{sw['from']}->{sw['to']} at {sw['t']:.3f} s" for sw in switches)
+    text = ', '.join(f"{sw['from']}->{sw['to']} at {_f(sw['t'])} s" for sw in switches)
     lines.append(f"flag switches: {text or 'none'} (final flag {s.get('final_flag', '?')})")
     conv = s.get('convergence_time')
     lines.append('convergence (first 1->2): '
                  + (f'{conv:.3f} s' if conv is not None else 'never'))
     fa = s.get('false_alarms') or {'count': 0, 'times': []}
-    times = ', '.join(f'{v:.3f}' for v in fa['times'])
+    times = ', '.join(_f(v) for v in fa['times'])
     lines.append(f"false alarms: {fa['count']}" + (f' (at {times} s)' if times else '')
                  + ('; flag 3 before the first event' if s.get('flag3_before_first_event')
                     else ''))
     window = s.get('error_window')
     if window is not None:
-        lines.append(f'errors over {window[0]:.3f}-{window[1]:.3f} s:')
+        lines.append(f'errors over {_f(window[0])}-{_f(window[1])} s'
+                     + _missing_note(s.get('error_samples_missing')) + ':')
         lines.append(f"  rms tracking error th_c [rad]:  {_vec(s.get('rms_tracking_error'))}")
         lines.append(f"  rms estimation error x-xhat:    {_vec(s.get('rms_estimation_error'))}")
         lines.append('  max |x-xhat| after convergence: '
