@@ -37,6 +37,7 @@ from flexarm_ros.core.analysis import AnalysisSettings, rerun
 from flexarm_ros.core.metrics import flag_switches, format_summary, summarize
 from flexarm_ros.core.scenario import (
     apply_overrides, load_scenario, scenario_from_dict, ScenarioError)
+from flexarm_ros.core.simulator import check_series_memory
 
 __all__ = ['AnalysisInputError', 'PROG', 'analyze_recording', 'build_parser',
            'compare_detectors', 'format_comparison', 'main', 'scenario_for']
@@ -196,6 +197,8 @@ def analyze_recording(recording, scenario):
     rec = recording
     s = rec.series
     n = rec.n
+    # The re-run's series, before they are allocated (MemoryLimitError, a ValueError).
+    check_series_memory(n, rec.dt, what=f'{rec.path}: the re-run')
     notes = []
     ns = rec.namespace
     if 'y' not in s or not np.isfinite(s['y'][:, :2]).any():

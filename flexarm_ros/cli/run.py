@@ -221,6 +221,7 @@ def main(argv=None):
         if overrides:
             scenario = apply_overrides(scenario, overrides)
         sim = Simulation.from_scenario(scenario, integrator=args.integrator)
+        sim.check_memory()  # the collector's series are as large
     except (ScenarioError, ValueError) as exc:
         _error(str(exc))
         return 2

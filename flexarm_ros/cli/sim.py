@@ -352,6 +352,7 @@ def main(argv=None):
         if args.param:
             scenario = apply_overrides(scenario, args.param)
         sim = Simulation.from_scenario(scenario, integrator=args.integrator)
+        sim.check_memory()  # MemoryLimitError, a ValueError: before any allocation
     except (ScenarioError, ValueError) as exc:
         _error(str(exc))
         return 2

@@ -11,9 +11,17 @@ Step ``k`` (time ``t_k = k dt``), in the order the node graph also follows:
 
 The loop is one numba kernel run over chunks of steps (progress is reported
 between chunks); it calls the same step kernels as the nodes.
+
+Before the series are allocated, :func:`check_series_memory` compares their
+size (:func:`series_bytes`) with :data:`MEMORY_FRACTION` of the available
+memory (``MemAvailable`` of ``/proc/meminfo``, or the free physical pages,
+and at most the address-space limit ``ulimit -v``); the environment variable
+``FLEXARM_MAX_SERIES_BYTES`` sets the limit instead (``0``: none). A run
+over the limit raises :class:`MemoryLimitError` (a ``ValueError``).
 """
 
 import math
+import os
 import sys
 import time
 
@@ -29,7 +37,9 @@ from .perturbations import Collision, Fault, PerturbationSet
 from .plant import _plant_step_into
 from .sensors import _sense_into, SensorModel
 
-__all__ = ['SERIES', 'SimulationError', 'Simulation', 'run_loop']
+__all__ = ['MEMORY_FRACTION', 'MEMORY_LIMIT_ENV', 'MemoryLimitError', 'SERIES',
+           'SimulationError', 'Simulation', 'available_memory', 'check_series_memory',
+           'run_loop', 'series_bytes']
 
 #: Names and per-sample shapes of the recorded time series.
 SERIES = {
@@ -38,8 +48,121 @@ SERIES = {
 }
 
 
+#: Bytes per value of each series (float64 but for ``flag`` int8 and ``dls`` bool).
+_ITEMSIZE = {'flag': 1, 'dls': 1}
+#: Share of the available memory that the series of one run may take (the
+#: rest is for their copies: ``--save``, figures, a re-run).
+MEMORY_FRACTION = 0.5
+#: Environment variable that sets the limit of :func:`check_series_memory`
+#: [bytes] instead (``0``: no limit).
+MEMORY_LIMIT_ENV = 'FLEXARM_MAX_SERIES_BYTES'
+
+
 class SimulationError(RuntimeError):
     """The closed loop left the finite numbers (observer or plant diverged)."""
+
+
+class MemoryLimitError(ValueError):
+    """The series of a run would not fit in the memory allowed for them."""
+
+
+def series_bytes(n):
+    """Bytes of the :data:`SERIES` of ``n`` samples."""
+    per_sample = sum(_ITEMSIZE.get(k, 8) * math.prod(s) for k, s in SERIES.items())
+    return int(n) * per_sample
+
+
+def available_memory():
+    """
+    Memory available to this process [bytes], or None if it cannot be told.
+
+    ``MemAvailable`` of ``/proc/meminfo`` (else the free physical pages),
+    at most the soft address-space limit (``ulimit -v``) less what the
+    process already maps.
+    """
+    avail = None
+    try:
+        with open('/proc/meminfo', encoding='ascii') as stream:
+            for line in stream:
+                if line.startswith('MemAvailable:'):
+                    avail = int(line.split()[1]) * 1024
+                    break
+    except (OSError, ValueError, IndexError):
+        pass
+    if avail is None:
+        try:
+            avail = os.sysconf('SC_AVPHYS_PAGES') * os.sysconf('SC_PAGE_SIZE')
+        except (ValueError, OSError, AttributeError):
+            avail = None
+    try:
+        import resource
+        soft = resource.getrlimit(resource.RLIMIT_AS)[0]
+        if soft != resource.RLIM_INFINITY:
+            used = 0
+            try:
+                with open('/proc/self/statm', encoding='ascii') as stream:
+                    used = int(stream.read().split()[0]) * os.sysconf('SC_PAGE_SIZE')
+            except (OSError, ValueError, IndexError):
+                pass
+            room = max(soft - used, 0)
+            avail = room if avail is None else min(avail, room)
+    except (ImportError, ValueError, OSError):
+        pass
+    return avail
+
+
+def _memory_limit():
+    """Return ``(limit [bytes] or None, how it was set)``."""
+    text = os.environ.get(MEMORY_LIMIT_ENV, '').strip()
+    if text:
+        try:
+            value = float(text)
+        except ValueError:
+            raise MemoryLimitError(f'{MEMORY_LIMIT_ENV}: expected a number of bytes, got '
+                                   f'{text[:40]!r}') from None
+        if not value >= 0:
+            raise MemoryLimitError(f'{MEMORY_LIMIT_ENV}: must be >= 0, got {text[:40]!r}')
+        return (None if value == 0 else value), f'set by {MEMORY_LIMIT_ENV}'
+    avail = available_memory()
+    if avail is None:
+        return None, 'unknown'
+    return MEMORY_FRACTION * avail, (f'{MEMORY_FRACTION:.0%} of the available '
+                                     f'{avail / 1e9:.3g} GB; {MEMORY_LIMIT_ENV} sets it')
+
+
+def check_series_memory(n, dt, what='the run'):
+    """
+    Refuse a run whose series would not fit in memory, before allocating them.
+
+    Parameters
+    ----------
+    n : int
+        Number of samples.
+    dt : float
+        Sampling step [s] (for the message).
+    what : str, optional
+        What is checked, to start the message.
+
+    Returns
+    -------
+    int
+        The estimate [bytes].
+
+    Raises
+    ------
+    MemoryLimitError
+        If the estimate exceeds the limit (see the module docstring); the
+        message names dt, the duration, the estimate and the limit.
+
+    """
+    need = series_bytes(n)
+    limit, how = _memory_limit()
+    if limit is not None and need > limit:
+        raise MemoryLimitError(
+            f'{what}: dt = {dt!r} s over duration = {n * dt:.6g} s is {n} samples, whose '
+            f'series need about {need / 1e9:.3g} GB; the limit is {limit / 1e9:.3g} GB '
+            f'({how}): use a larger dt or a shorter duration')
+    return need
 
 
 @njit
@@ -181,6 +304,22 @@ class Simulation:
                    controller, observer, monitor, sensors, PerturbationSet(faults, collisions),
                    integrator, scenario.name)
 
+    def check_memory(self):
+        """
+        Refuse a run whose series would not fit in memory (:func:`check_series_memory`).
+
+        Returns
+        -------
+        int
+            The estimate [bytes].
+
+        Raises
+        ------
+        MemoryLimitError
+
+        """
+        return check_series_memory(self.n_steps, self.dt, what=self.name)
+
     @property
     def events(self):
         """The injected faults and collisions."""
@@ -203,9 +342,13 @@ class Simulation:
         SimulationError
             If the state or the estimate becomes non-finite; the series up to
             that step are attached as ``exc.series``.
+        MemoryLimitError
+            Before anything is allocated, if the series would not fit in
+            memory (:meth:`check_memory`).
 
         """
         n = self.n_steps
+        self.check_memory()
         series = {k: np.zeros((n,) + s) for k, s in SERIES.items()}
         series['flag'] = np.zeros(n, dtype=np.int8)
         series['dls'] = np.zeros(n, dtype=np.bool_)
