@@ -46,6 +46,8 @@ extras_require = {
         'colcon-core',
         'colcon-ros',
         'rosbags>=0.10,<1',
+        # property-based tests of the scenario loader
+        'hypothesis>=6,<7',
     ],
 }
 

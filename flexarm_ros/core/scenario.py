@@ -920,7 +920,9 @@ _DEPENDENT = {
 
 
 def _short_key(text, limit=80):
-    """Shorten a key path for a message to at most ``limit`` characters."""
+    """Shorten a key path for a message to at most ``limit`` characters (quoted if odd)."""
+    if not text.isprintable():
+        return excerpt(text, limit)
     return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
@@ -1228,7 +1230,7 @@ def apply_overrides(scenario, items):
             value = _load_yaml(text, source='the value')
         except yaml.YAMLError as exc:
             detail = ' '.join(str(exc).split())
-            raise ScenarioError(f'{key}: cannot parse value {excerpt(text)}: {detail}',
-                                key) from None
+            raise ScenarioError(f'{_short_key(key)}: cannot parse value {excerpt(text)}: '
+                                f'{detail}', key) from None
         overrides[key] = value
     return scenario.with_overrides(overrides)
