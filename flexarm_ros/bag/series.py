@@ -56,6 +56,7 @@ from flexarm_ros.core.monitor import monitor_epsilon, NOT_ACTIVE
 from flexarm_ros.core.perturbations import perturbations_from_events, split_applied_torque
 from flexarm_ros.core.scenario import Collision, MAX_DURATION, scenario_from_dict, ScenarioError
 from flexarm_ros.core.simulator import SERIES
+from flexarm_ros.core.yamlsafe import safe_load
 
 __all__ = ['RecordedRun', 'detect_namespace', 'events_from_messages', 'parse_joint_state',
            'series_from_bag']
@@ -210,7 +211,7 @@ def _scenario_from_metadata(meta, path, notes):
     if not text:
         return None
     try:
-        data = yaml.safe_load(text)
+        data = safe_load(text, source='the scenario text')
         return scenario_from_dict(data, source=f'{path} (flexarm metadata)')
     except (yaml.YAMLError, ScenarioError, TypeError, ValueError) as exc:
         detail = ' '.join(str(exc).split())

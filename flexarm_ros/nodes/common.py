@@ -45,6 +45,7 @@ from flexarm_ros.core.params import load_config, MODEL_KEYS, model_params
 from flexarm_ros.core.scenario import (
     DEFAULT_DT, DT_RANGE, MAX_DURATION, PAPER_REFERENCE, scenario_from_dict)
 from flexarm_ros.core.simulator import Simulation
+from flexarm_ros.core.yamlsafe import safe_load
 from flexarm_ros.nodes import signals
 
 __all__ = [
@@ -390,6 +391,10 @@ def dt_spec():
                      lo=DT_RANGE[0], hi=DT_RANGE[1])
 
 
+#: Longest ``events`` text read as JSON (longer ones go to the bounded YAML loader).
+_MAX_JSON = 1 << 20
+
+
 def parse_events(text):
     """
     Read the plant's ``events`` parameter: a YAML (or JSON) list of scenario events.
@@ -412,10 +417,16 @@ def parse_events(text):
 
     """
     try:
-        data = yaml.safe_load(text) if text.strip() else []
-    except yaml.YAMLError as exc:
-        detail = ' '.join(str(exc).split())
-        raise ValueError(f'events: not valid YAML: {detail}') from None
+        # JSON (what the injector and flexarm-run set) first: PyYAML takes ~3 ms per event
+        data = json.loads(text) if len(text) <= _MAX_JSON else None
+    except (ValueError, RecursionError):
+        data = None
+    if data is None:
+        try:
+            data = safe_load(text, source='events') if text.strip() else []
+        except yaml.YAMLError as exc:
+            detail = ' '.join(str(exc).split())
+            raise ValueError(f'events: not valid YAML: {detail}') from None
     if data is None:
         data = []
     scenario = scenario_from_dict(

@@ -76,6 +76,7 @@ import yaml
 from flexarm_ros.core.scenario import (
     ActuatorFault, COLLISION_PRESETS, load_scenario, MAX_DURATION, scenario_from_dict,
     ScenarioError)
+from flexarm_ros.core.yamlsafe import safe_load
 from flexarm_ros.nodes.common import (
     CLOCK_QOS, EVENTS_QOS, FlexarmNode, ParamSpec, run, steady_clock, time_from_ns,
     Topics)
@@ -223,9 +224,9 @@ def normalize_events(data, what='events'):
         try:
             # JSON (what the injector sets) first: PyYAML takes ~3 ms per event
             data = json.loads(text)
-        except ValueError:
+        except (ValueError, RecursionError):
             try:
-                data = yaml.safe_load(text) if text.strip() else []
+                data = safe_load(text, source=what) if text.strip() else []
             except yaml.YAMLError as exc:
                 detail = ' '.join(str(exc).split())
                 raise ValueError(f'{what}: not valid YAML: {detail}') from None

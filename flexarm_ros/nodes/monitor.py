@@ -88,7 +88,8 @@ class MonitorNode(FlexarmNode):
             JointState, Topics.ESTIMATED_ENCODERS, self.estimated_encoders_callback, INPUT_QOS,
             raw=True)
         confirm = values['restart_confirm']
-        self.stream_guards = {_MEAS: StreamGuard(confirm=confirm), _EST: StreamGuard(confirm=confirm)}
+        self.stream_guards = {_MEAS: StreamGuard(confirm=confirm),
+                              _EST: StreamGuard(confirm=confirm)}
         self.buffer = StampBuffer((_MEAS, _EST), _MAX_PENDING)
         self.samples = 0
         self.rejected = 0
