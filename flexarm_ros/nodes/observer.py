@@ -28,7 +28,8 @@ back, or far ahead) is held until 20 samples in a row confirm it
 restarted plant or replay (back to ``initial_estimate``), a confirmed jump
 ahead is caught up as above; a stray message is so counted
 (``unconfirmed_jumps``) and dropped instead of resetting the estimate.
-Everything is counted and reported on ``/diagnostics`` with the observer health (``lambda_min``, ``dls_used``, ``steps``) at 1 Hz of sim time.
+Everything is counted and reported on ``/diagnostics`` with the observer
+health (``lambda_min``, ``dls_used``, ``steps``) at 1 Hz of sim time.
 """
 
 import time
