@@ -82,6 +82,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from flexarm_ros.contract.codec import decode_stamp
 from flexarm_ros.core.scenario import apply_overrides, load_scenario
 from flexarm_ros.nodes.common import (
     COMMAND_QOS, EXECUTOR_ENV, JOINTS, JointStateMessage, make_node_executor, NODE_EXECUTORS,
@@ -154,28 +155,52 @@ def _baseline_python(tree, workdir):
 
 
 class LatencyProbe(Node):
-    """Wall receive times of ``encoders`` and ``torque_command`` by stamp."""
+    """
+    Wall receive times of ``encoders`` and ``torque_command`` by stamp (raw, cheap).
+
+    The sensor-to-command latency of sample ``k`` is the receive time of the
+    first command computed from ``y_k`` minus that of ``y_k``: the observer
+    steps ``xhat_k -> xhat_{k+1}`` with ``y_k`` and the controller answers
+    ``xhat_{k+1}`` with the command stamped ``t_{k+1}``, which the plant
+    applies over ``[t_{k+1}, t_{k+2})``. (The command stamped ``t_k`` was
+    computed before ``y_k`` existed.)
+    """
 
     def __init__(self, namespace, context):
         super().__init__('latency_probe', namespace=namespace, context=context,
                          start_parameter_services=False)
         self.encoders = {}
         self.commands = {}
-        self.create_subscription(JointState, Topics.ENCODERS, self._encoders, SENSOR_QOS)
-        self.create_subscription(JointState, Topics.TORQUE_COMMAND, self._command, COMMAND_QOS)
+        self.create_subscription(JointState, Topics.ENCODERS, self._encoders, SENSOR_QOS,
+                                 raw=True)
+        self.create_subscription(JointState, Topics.TORQUE_COMMAND, self._command, COMMAND_QOS,
+                                 raw=True)
 
-    def _encoders(self, msg):
-        st = msg.header.stamp
-        self.encoders[st.sec * 1_000_000_000 + st.nanosec] = time.monotonic()
+    def _encoders(self, data):
+        self.encoders[decode_stamp(data)] = time.monotonic()
 
-    def _command(self, msg):
-        st = msg.header.stamp
-        self.commands[st.sec * 1_000_000_000 + st.nanosec] = time.monotonic()
+    def _command(self, data):
+        self.commands[decode_stamp(data)] = time.monotonic()
 
-    def latencies(self):
-        """Command minus encoders receive time of every step both were seen [s]."""
-        common = sorted(set(self.encoders) & set(self.commands))
-        return np.array([self.commands[k] - self.encoders[k] for k in common])
+    def latencies(self, dt=1e-3):
+        """Receive time of the command answering ``y_k`` minus that of ``y_k``, per k [s]."""
+        step = int(round(dt * 1e9))
+        common = sorted(k for k in self.encoders if k + step in self.commands)
+        return np.array([self.commands[k + step] - self.encoders[k] for k in common])
+
+    def late_percent(self, dt=1e-3, margin=5):
+        """
+        Share of samples whose answering command came more than ``dt`` late or never [%].
+
+        The last ``margin`` samples seen are left out (their answers may be in flight).
+        """
+        step = int(round(dt * 1e9))
+        stamps = sorted(self.encoders)[:-margin]
+        if not stamps:
+            return float('nan')
+        late = sum(1 for k in stamps if k + step not in self.commands
+                   or self.commands[k + step] - self.encoders[k] > dt)
+        return 100.0 * late / len(stamps)
 
     def jitter(self, dt):
         """Inter-arrival time of consecutive encoder samples minus ``dt`` [s]."""
@@ -433,13 +458,14 @@ def realtime(seconds, rates, variants, rounds, stream, floors=()):
                 ontime = facts.get('commands_on_time')
                 total = (missed or 0) + (ontime or 0)
                 share = 100.0 * missed / total if total else float('nan')
-                lat = probe.latencies() if probe is not None else np.array([])
+                lat = probe.latencies(dt) if probe is not None else np.array([])
                 jit = probe.jitter(dt) if probe is not None else np.array([])
                 row = {'rate_hz': rate, 'variant': label, 'round': rnd, 'steps': total,
                        'missed': missed, 'missed_percent': share,
                        'real_time_factor': _float(status, 'sim_seconds_per_wall_second'),
                        'latency_samples': int(lat.size), 'load_before': round(load, 2),
-                       'error': error}
+                       'late_percent': probe.late_percent(dt) if probe is not None
+                       else float('nan'), 'error': error}
                 if lat.size:
                     row['latency_p50_ms'] = float(np.percentile(lat, 50) * 1e3)
                     row['latency_p99_ms'] = float(np.percentile(lat, 99) * 1e3)
@@ -450,6 +476,7 @@ def realtime(seconds, rates, variants, rounds, stream, floors=()):
                 nan = float('nan')
                 stream.write(
                     f'  {label:<18} {rate:5d} Hz   missed {share:6.2f} % of {total:6d} steps   '
+                    f"late {row['late_percent']:6.2f} %   "
                     f"plant {row['real_time_factor']:.3f} x real time   latency p50 "
                     f"{row.get('latency_p50_ms', nan):6.3f} p99 "
                     f"{row.get('latency_p99_ms', nan):7.3f} ms   period jitter p50 "

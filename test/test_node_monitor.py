@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
@@ -21,7 +22,7 @@ from flexarm_ros.core.monitor import Monitor
 from flexarm_ros.nodes.common import (
     COMMAND_QOS, DIAGNOSTICS_QOS, joint_state, JOINTS, ns_from_stamp, SENSOR_QOS, stamp_from_ns,
     stamp_ns)
-from flexarm_ros.nodes.monitor import MonitorNode
+from flexarm_ros.nodes.monitor import MonitorNode, RESTART_GAP
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DT = 1e-3
@@ -166,36 +167,35 @@ def test_new_estimate_writer_resets_to_flag_1(ros, ns, cleanup):
     """
     An observer restarts: its writer stops, a new one starts; the flag goes back to 1.
 
-    The reset comes from the data (the new writer's sequence numbers, for
-    ``restart_confirm`` samples in a row), not from a publisher appearing: a
-    writer that sends nothing changes nothing.
+    A writer that appears and sends nothing changes nothing; a new writer whose
+    estimates resume after a gap (the old observer died) resets the monitor.
     """
-    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003,
-                                  'restart_confirm': 3})
+    rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003})
     rng = np.random.default_rng(2)
     measured = rng.normal(0.0, 0.5, size=(16, 2))
     estimated = measured + 0.01  # eps = 2e-4 < threshold: 1 -> 2 after the dwell
-    estimated[10:12] += 0.5  # the restarted observer's first estimates are off
+    estimated[8:10] += 0.5  # the restarted observer's first estimates are off
     first = ros.node('observer_a', namespace=ns)
     pub_a = first.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
+    wait_for(lambda: mon.estimated_subscription.get_publisher_count() == 2, 5.0,
+             'the observer to match')
+    core = Monitor(0.01, 0.003)
+    flags = _feed(rec, pub_a, range(4), measured, estimated)
     idle = ros.node('observer_idle', namespace=ns)
     idle.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
-    wait_for(lambda: mon.estimated_subscription.get_publisher_count() == 3, 5.0,
-             'the writers to match')
-    core = Monitor(0.01, 0.003)
-    flags = _feed(rec, pub_a, range(8), measured, estimated)
+    wait_for(lambda: mon.estimate_publishers == 3, 5.0, 'the idle writer to match')
+    flags += _feed(rec, pub_a, range(4, 8), measured, estimated)
     assert flags == _expected_flags(core, range(8), measured, estimated)
     assert flags[-1] == 2 and mon.resets == 0  # the idle writer changed nothing
     ros.remove(first)  # the observer dies
     second = ros.node('observer_b', namespace=ns)
     pub_b = second.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
     wait_for(lambda: pub_b.get_subscription_count() > 0, 5.0, 'the new writer to match')
-    # its first samples are held until restart_confirm of them came in a row
-    _publish_pairs(rec, pub_b, range(8, 10), measured, estimated)
+    time.sleep(RESTART_GAP)  # a node process takes seconds to start
     core.reset()
-    flags = _feed(rec, pub_b, range(10, 16), measured, estimated)
+    flags = _feed(rec, pub_b, range(8, 16), measured, estimated)
     assert mon.resets == 1
-    assert flags == _expected_flags(core, range(10, 16), measured, estimated)
+    assert flags == _expected_flags(core, range(8, 16), measured, estimated)
     assert flags[0] == 1 and flags[-1] == 2, flags
     statuses = wait_for(lambda: _statuses(rec, mon) if len(_statuses(rec, mon)) == 4 else None,
                         5.0, 'four monitor statuses')
@@ -206,7 +206,7 @@ def test_new_estimate_writer_resets_to_flag_1(ros, ns, cleanup):
 
 
 def test_stray_estimate_does_not_reset(ros, ns, cleanup):
-    """One message from another writer, or stamped far back, is dropped: no reset."""
+    """One estimate stamped far back (any process can send it) is dropped: no reset."""
     rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003})
     measured = np.tile([0.3, -0.2], (12, 1))
     estimated = measured + 0.01
@@ -214,11 +214,8 @@ def test_stray_estimate_does_not_reset(ros, ns, cleanup):
     core = Monitor(0.01, 0.003)
     flags = _feed(rec, rec.estimated, range(6), measured, estimated, later)
     assert flags[-1] == 2
-    stray = ros.node('stray', namespace=ns)
-    pub = stray.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
-    wait_for(lambda: pub.get_subscription_count() > 0, 5.0, 'the stray writer to match')
-    pub.publish(joint_state(stamp_from_ns(later + stamp_ns(6, DT)), JOINTS, [9.0, 9.0]))
     rec.estimated.publish(joint_state(stamp_from_ns(0), JOINTS, [9.0, 9.0]))
+    rec.measured.publish(joint_state(stamp_from_ns(0), JOINTS, [9.0, 9.0]))
     flags = _feed(rec, rec.estimated, range(6, 12), measured, estimated, later)
     assert flags == [2] * 6 and mon.resets == 0
     assert mon.unconfirmed_jumps == 2

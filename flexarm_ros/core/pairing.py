@@ -12,12 +12,9 @@ running. A sample within ``jump`` of the newest accepted stamp is accepted.
 One further away (time went back: a restarted plant or a looping replay;
 or far ahead) is held as a candidate, and the stream is taken to have
 restarted only when ``confirm`` such samples in a row follow the candidate's
-own time base (and, with publication sequence numbers, its writer) with
-nothing from the running stream in between. A lone message with a wild stamp,
-from any process on the domain, is so counted and dropped instead of
-resetting estimation. The same holds for a writer that restarts without a
-time jump (a restarted observer): a sequence number that does not follow the
-running writer's is a candidate until ``confirm`` samples confirm it.
+own time base with nothing from the running stream in between. A lone
+message with a wild stamp, from any process on the domain, is so counted and
+dropped instead of resetting estimation.
 """
 
 __all__ = ['ACCEPT', 'HOLD', 'RESTART', 'StampBuffer', 'StreamGuard']
@@ -128,19 +125,9 @@ class StreamGuard:
     def reset(self):
         """Forget the running stream: the next sample starts one."""
         self.newest = None
-        self._seq = None
         self._candidate = None
 
-    def _follows(self, ns, seq):
-        cand = self._candidate
-        if cand is None:
-            return False
-        c_ns, c_seq, _ = cand
-        if abs(ns - c_ns) > self.jump:
-            return False
-        return seq is None or c_seq is None or seq > c_seq
-
-    def check(self, ns, seq=None):
+    def check(self, ns):
         """
         Classify a sample.
 
@@ -148,44 +135,38 @@ class StreamGuard:
         ----------
         ns : int
             Its stamp [ns].
-        seq : int, optional
-            The writer's publication sequence number (raw subscriptions give
-            it), to tell a new writer from the running one.
 
         Returns
         -------
         str
             :data:`ACCEPT` (the running stream; the caller still decides
             whether the stamp is stale), :data:`HOLD` (a candidate, not to be
-            used) or :data:`RESTART` (a confirmed new stream: the caller
-            resets and takes this sample as the first of it).
+            used) or :data:`RESTART` (a confirmed new stream, back or ahead of
+            the old one: the caller takes this sample as the first of it).
 
         """
         if self.newest is None:
-            self.newest, self._seq = ns, seq
+            self.newest = ns
             return ACCEPT
-        same_time = abs(ns - self.newest) <= self.jump
-        same_writer = seq is None or self._seq is None or seq > self._seq
-        if same_time and same_writer:
+        if abs(ns - self.newest) <= self.jump:
             if self._candidate is not None:
                 self.unconfirmed += 1
                 self._candidate = None
             if ns > self.newest:
                 self.newest = ns
-            if seq is not None:
-                self._seq = seq
             return ACCEPT
-        if self._follows(ns, seq):
-            count = self._candidate[2] + 1
+        cand = self._candidate
+        if cand is not None and abs(ns - cand[0]) <= self.jump:
+            count = cand[1] + 1
         else:
-            if self._candidate is not None:
+            if cand is not None:
                 self.unconfirmed += 1
             count = 1
         if count >= self.confirm:
             self.restarts += 1
             self._candidate = None
-            self.newest, self._seq = ns, seq
+            self.newest = ns
             return RESTART
         self.held += 1
-        self._candidate = (max(ns, self._candidate[0]) if count > 1 else ns, seq, count)
+        self._candidate = (ns if cand is None or count == 1 else max(ns, cand[0]), count)
         return HOLD

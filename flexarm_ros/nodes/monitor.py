@@ -16,18 +16,28 @@ that falls behind catches up instead of losing samples; the monitor is off
 the loop's critical path (nothing waits for it).
 
 The monitor resets to flag 1 and re-arms (:meth:`MonitorNode.restart`) when
-the estimate stream restarts, confirmed by data and not by one message
-(:class:`~flexarm_ros.core.pairing.StreamGuard`): estimates from a new writer
-(publication sequence numbers that do not follow the running observer's: a
-restarted observer) or stamps more than 1 s from the running stream's (time
-restarted: a looping replay, a restarted plant), in either case for
-``restart_confirm`` samples in a row. A publisher that appears and sends
-nothing, or a stray message, changes nothing (a held sample is counted
-``unconfirmed_jumps`` when the running stream goes on). Each reset is
+the estimate stream restarts, as the data show it and not on one message:
+
+* a restarted observer: a new ``estimated_encoders`` writer matched (the
+  subscription's matched event) *and* the estimates then resume after a gap
+  of more than :data:`RESTART_GAP` wall seconds (the old observer died). A
+  publisher that appears and sends nothing, or sends while the running
+  observer goes on, changes nothing (the next estimate within the gap clears
+  the event);
+* time restarted (a looping replay, a restarted plant): stamps more than 1 s
+  back from the running stream's, confirmed by ``restart_confirm`` samples in
+  a row (:class:`~flexarm_ros.core.pairing.StreamGuard`); a stray message
+  is held and dropped (counted ``unconfirmed_jumps``).
+
+(rclpy's EventsExecutor passes no message info, so the writer of a sample
+is not known; the matched event and the gap stand in for it.) Each reset is
 logged, counted (``resets`` on ``/diagnostics``), and the next sample
 publishes flag 1.
 """
 
+import time
+
+from rclpy.event_handler import SubscriptionEventCallbacks
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 
@@ -39,7 +49,7 @@ from flexarm_ros.core.monitor import Monitor
 from flexarm_ros.core.pairing import HOLD, RESTART, StampBuffer, StreamGuard
 from flexarm_ros.nodes.common import FlexarmNode, monitor_specs, ParamSpec, run
 
-__all__ = ['FLAG_STATUS', 'INPUT_QOS', 'MonitorNode', 'STAMPED_NAMES', 'main']
+__all__ = ['FLAG_STATUS', 'INPUT_QOS', 'MonitorNode', 'RESTART_GAP', 'STAMPED_NAMES', 'main']
 
 #: ``encoders`` and ``estimated_encoders``: best effort like the sensor-data
 #: publishers (so that the QoS stays compatible), keep last 1000.
@@ -50,6 +60,9 @@ STAMPED_NAMES = MONITOR_STAMPED_NAMES
 _MAX_PENDING = 1000
 _WARN_THROTTLE = 1.0
 _MEAS, _EST = 'measured', 'estimated'
+#: Wall time without estimates after which a new writer's estimates are a restarted
+#: observer [s] (a node process takes seconds to start).
+RESTART_GAP = 0.3
 
 
 class MonitorNode(FlexarmNode):
@@ -86,7 +99,8 @@ class MonitorNode(FlexarmNode):
             JointState, Topics.ENCODERS, self.encoders_callback, INPUT_QOS, raw=True)
         self.estimated_subscription = self.create_subscription(
             JointState, Topics.ESTIMATED_ENCODERS, self.estimated_encoders_callback, INPUT_QOS,
-            raw=True)
+            raw=True,
+            event_callbacks=SubscriptionEventCallbacks(matched=self.estimates_matched_callback))
         confirm = values['restart_confirm']
         self.stream_guards = {_MEAS: StreamGuard(confirm=confirm),
                               _EST: StreamGuard(confirm=confirm)}
@@ -95,6 +109,10 @@ class MonitorNode(FlexarmNode):
         self.rejected = 0
         self.stale = 0
         self.resets = 0
+        #: ``estimated_encoders`` writers matched so far (the matched event's total).
+        self.estimate_publishers = 0
+        self._new_writer = False
+        self._last_estimate_wall = None
         self._last_ns = None
         self._last_second = -1
         self._last_flag = None
@@ -116,13 +134,37 @@ class MonitorNode(FlexarmNode):
         for guard in self.stream_guards.values():
             guard.confirm = self.param_values['restart_confirm']
 
-    def encoders_callback(self, data, info):
+    def encoders_callback(self, data):
         """Store the measured clamped angles of a sample."""
-        self._store(data, info, _MEAS, self._measured_layout, Topics.ENCODERS)
+        self._store(data, _MEAS, self._measured_layout, Topics.ENCODERS)
 
-    def estimated_encoders_callback(self, data, info):
-        """Store the estimated clamped angles of a sample."""
-        self._store(data, info, _EST, self._estimated_layout, Topics.ESTIMATED_ENCODERS)
+    def estimated_encoders_callback(self, data):
+        """Store the estimated clamped angles of a sample; a new writer after a gap restarts."""
+        now = time.monotonic()
+        last, self._last_estimate_wall = self._last_estimate_wall, now
+        if self._new_writer:
+            self._new_writer = False
+            if last is not None and now - last > RESTART_GAP:
+                self.restart(f'estimates from a new {self.estimated_subscription.topic_name} '
+                             f'writer after {now - last:.2f} s without any (an observer '
+                             f'restarted)')
+        self._store(data, _EST, self._estimated_layout, Topics.ESTIMATED_ENCODERS)
+
+    def estimates_matched_callback(self, info):
+        """
+        Note a new ``estimated_encoders`` writer (its estimates decide whether it is a restart).
+
+        Parameters
+        ----------
+        info : rclpy.event_handler.QoSSubscriptionMatchedInfo
+            The matched status; ``total_count`` counts every writer matched so
+            far (the change fields are not reliable with every executor).
+
+        """
+        total = int(info.total_count)
+        if total > self.estimate_publishers and self._last_estimate_wall is not None:
+            self._new_writer = True
+        self.estimate_publishers = max(total, self.estimate_publishers)
 
     def restart(self, reason, time_restarted=False):
         """
@@ -149,7 +191,7 @@ class MonitorNode(FlexarmNode):
         self.get_logger().warning(f'{reason}: monitor reset to flag 1 (not active), '
                                   f'{self.resets} resets')
 
-    def _store(self, data, info, key, layout, topic):
+    def _store(self, data, key, layout, topic):
         """File a sample; pair and update when both of its stamp are in."""
         try:
             ns, values = layout.decode(data, 'position')
@@ -159,22 +201,14 @@ class MonitorNode(FlexarmNode):
                                       throttle_duration_sec=_WARN_THROTTLE)
             return
         guard = self.stream_guards[key]
-        seq = info.get('publication_sequence_number') if key == _EST else None
         before = guard.newest
-        verdict = guard.check(ns, seq)
+        verdict = guard.check(ns)
         if verdict == HOLD:
             return
-        if verdict == RESTART:
-            jumped = before is not None and abs(ns - before) > guard.jump
-            if jumped and ns > before:
-                pass  # time went on (this node was starved): the samples pair as ever
-            elif jumped:
-                self.restart(f'{topic} stamps restarted at {ns / 1e9:.3f} s (after '
-                             f'{before / 1e9:.3f} s): time restarted', time_restarted=True)
-                guard.check(ns, seq)
-            else:
-                self.restart(f'a new {self.estimated_subscription.topic_name} writer '
-                             f'(an observer restarted)')
+        if verdict == RESTART and ns < before:  # ahead: time went on, the samples pair as ever
+            self.restart(f'{topic} stamps restarted at {ns / 1e9:.3f} s (after '
+                         f'{before / 1e9:.3f} s): time restarted', time_restarted=True)
+            guard.check(ns)
         if self._last_ns is not None and ns <= self._last_ns:
             self.stale += 1
             return
