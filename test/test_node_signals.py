@@ -18,8 +18,8 @@ import pytest
 from ros_helpers import isolate_dds
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-#: Delays after the start [s]: from the interpreter's first imports to spinning.
-DELAYS = (0.05, 0.15, 0.3, 0.5, 0.8, 1.2, 2.0, 4.0)
+#: Delays after the package's first code runs [s]: imports, rclpy.init, warm-up, spinning.
+DELAYS = (0.0, 0.02, 0.1, 0.25, 0.5, 0.8, 1.2, 2.0, 4.0)
 
 isolate_dds()
 
@@ -36,19 +36,43 @@ def _module(name):
 
 
 def _entry(name):
-    code = f'import sys; from flexarm_ros.nodes.entry import {name}; sys.exit({name}())'
-    return [sys.executable, '-c', code, '--ros-args', '-r', f'__ns:=/signal_test_{os.getpid()}']
+    """Return the console script (what ``ros2 run`` starts), beside the interpreter."""
+    script = os.path.join(os.path.dirname(sys.executable), name)
+    if not os.path.isfile(script):
+        pytest.skip(f'no {name} console script beside {sys.executable}')
+    return [script, '--ros-args', '-r', f'__ns:=/signal_test_{os.getpid()}']
+
+
+def _handler_installed(pid):
+    """Whether the process catches SIGTERM (``SigCgt`` of /proc): the package's handler is in."""
+    try:
+        with open(f'/proc/{pid}/status', encoding='ascii') as stream:
+            for line in stream:
+                if line.startswith('SigCgt:'):
+                    return bool(int(line.split()[1], 16) & (1 << (signal.SIGTERM - 1)))
+    except OSError:
+        pass
+    return False
 
 
 def _run_batch(command, sig):
-    """Start one process per delay, signal each at its delay; return the outcomes."""
-    procs = []
-    t0 = time.monotonic()
-    for delay in DELAYS:
-        procs.append((delay, _start(command)))
-    pending = sorted(procs, key=lambda item: item[0])
-    for delay, proc in pending:
-        wait = t0 + delay - time.monotonic()
+    """
+    Start one process per delay, signal each at its delay; return the outcomes.
+
+    A delay counts from the moment the process catches SIGTERM, i.e. runs the
+    package's first code (Python itself does not catch SIGTERM): before that
+    it is the interpreter's own startup, which ends by the signal.
+    """
+    procs = [(delay, _start(command)) for delay in DELAYS]
+    ready = {}
+    deadline = time.monotonic() + 30.0
+    while len(ready) < len(procs) and time.monotonic() < deadline:
+        for delay, proc in procs:
+            if proc not in ready and (_handler_installed(proc.pid) or proc.poll() is not None):
+                ready[proc] = time.monotonic()
+        time.sleep(0.002)
+    for delay, proc in sorted(procs, key=lambda item: item[0]):
+        wait = ready.get(proc, time.monotonic()) + delay - time.monotonic()
         if wait > 0:
             time.sleep(wait)
         proc.send_signal(sig)

@@ -936,6 +936,7 @@ def run(node_class, args=None):
     context = None
     status = 0
     try:
+        signals.begin()
         try:
             name = node_executor_name(remove_ros_args(argv))
         except ValueError as exc:

@@ -19,6 +19,7 @@ def run_node(name, args=None):
     """Import ``flexarm_ros.nodes.<name>`` with the signal handler installed; run its main."""
     signals.install()
     try:
+        signals.begin()
         module = importlib.import_module(f'flexarm_ros.nodes.{name}')
     except signals.Interrupted:
         return 0

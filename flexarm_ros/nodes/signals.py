@@ -13,25 +13,30 @@ with no cleanup at all.
 :func:`install` replaces both handlers, before the heavy imports, with one
 that depends on the phase of the process:
 
-* ``starting`` (imports, ``rclpy.init``, the node's constructor and its
-  kernel warm-up): raise :class:`Interrupted`, a ``BaseException`` that is not
-  ``KeyboardInterrupt``; :func:`flexarm_ros.nodes.common.run` catches it,
-  cleans up and returns 0;
+* ``importing`` (the node module's imports, outside any function that could
+  catch an exception): only record the signal; :func:`begin` acts on it;
+* ``starting`` (from :func:`begin`: ``rclpy.init``, the node's constructor
+  and its kernel warm-up): raise :class:`Interrupted`, a ``BaseException``
+  that is not ``KeyboardInterrupt``; :func:`flexarm_ros.nodes.common.run`
+  catches it, cleans up and returns 0;
 * ``spinning``: only record the signal; rclpy's own handler (installed by
   ``rclpy.init``, which chains to this one) shuts the context down and wakes
   the executor, so the spin loop ends between callbacks, never inside one;
 * ``stopping``: only record it.
 
-The node executables (``plant``, ``observer``... console scripts, through
-:mod:`flexarm_ros.nodes.entry`, and ``python -m flexarm_ros.nodes.<name>``,
-through the package's ``__init__``) install it before importing the node
-module. Exit status after SIGINT or SIGTERM: 0.
+The node executables (``plant``, ``observer``... console scripts, and
+``python -m flexarm_ros.nodes.<name>``) install it from the package's
+``__init__``, the first code of ``flexarm_ros`` that runs. Exit status after
+SIGINT or SIGTERM: 0. A signal during the interpreter's own startup, before
+that (the first few tens of milliseconds, before any node code runs), gets
+Python's default: the process ends by the signal (a shell shows 130 or 143).
 """
 
-import signal
-import threading
+# the C module: ``signal`` imports enum and re, a window in which Python's
+# default handler would still raise KeyboardInterrupt
+import _signal
 
-__all__ = ['Interrupted', 'install', 'phase', 'received', 'set_phase']
+__all__ = ['Interrupted', 'begin', 'install', 'phase', 'received', 'set_phase']
 
 
 class Interrupted(BaseException):
@@ -65,12 +70,31 @@ def install():
     """
     if _state['phase'] is not None:
         return True
-    if threading.current_thread() is not threading.main_thread():
+    try:
+        _signal.signal(_signal.SIGINT, _handler)
+        _signal.signal(_signal.SIGTERM, _handler)
+    except ValueError:  # not the main thread
         return False
-    signal.signal(signal.SIGINT, _handler)
-    signal.signal(signal.SIGTERM, _handler)
-    _state['phase'] = 'starting'
+    _state['phase'] = 'importing'
     return True
+
+
+def begin():
+    """
+    Enter ``starting``: from here a signal raises :class:`Interrupted`.
+
+    Raises
+    ------
+    Interrupted
+        At once, when a signal came while importing.
+
+    """
+    if _state['phase'] in (None, 'importing'):
+        install()
+        _state['phase'] = 'starting'
+        if _state['received'] is not None:
+            _state['phase'] = 'stopping'
+            raise Interrupted(_state['received'])
 
 
 def phase():
