@@ -88,6 +88,7 @@ from flexarm_ros.core.observer import FIELDS, observer_step
 from flexarm_ros.core.perturbations import perturbations_from_events, split_applied_torque
 from flexarm_ros.core.simulator import SERIES
 from flexarm_ros.nodes.common import NODE_NAMES, scenario_parameters, write_params_file
+from flexarm_ros.nodes.drain import Drained, DrainedSubscriptions, take_all
 
 __all__ = [
     'CLOCK_MODES',
@@ -188,6 +189,8 @@ _PUBLISHER = {'x': 'plant', 'enc': 'plant', 'tip': 'plant', 'applied': 'plant',
               'xhat': 'observer', 'u': 'controller', 'ref': 'controller', 'monitor': 'monitor'}
 #: Sampled keys whose every step is expected.
 _STAMPED_KEYS = ('x', 'xhat', 'enc', 'tip', 'u', 'ref', 'applied', 'monitor')
+#: Period of the collector's batches (:meth:`Collector.drain`) [s].
+DRAIN_PERIOD = 0.01
 #: Wall time to wait for the last samples once the plant reports completion [s].
 _GRACE = 3.0
 _POLL = 0.01
@@ -750,7 +753,7 @@ def align_unstamped(values, expected, start=0, window=5000, rtol=1e-9, atol=1e-1
     return out
 
 
-class Collector(Node):
+class Collector(DrainedSubscriptions, Node):
     """
     Records the graph's samples by step, and the plant's and monitor's statuses.
 
@@ -830,8 +833,8 @@ class Collector(Node):
                 qos = QoSProfile(history=contract.history, depth=self.depth,
                                  reliability=contract.reliability,
                                  durability=contract.durability)
-                self.subs[key] = self.create_subscription(msg_type, topic,
-                                                          self._callback(key), qos, raw=True)
+                self.subs[key] = self.create_subscription(
+                    msg_type, topic, Drained(self._callback(key)), qos, raw=True)
             self.subs['events'] = self.create_subscription(
                 String, Topics.EVENTS, self.events_callback, EVENTS_QOS)
         self.subs['diag'] = self.create_subscription(
@@ -839,8 +842,8 @@ class Collector(Node):
             QoSProfile(history=DIAGNOSTICS_QOS.history, depth=1000,
                        reliability=DIAGNOSTICS_QOS.reliability,
                        durability=DIAGNOSTICS_QOS.durability))
-        self.subs['clock'] = self.create_subscription(Clock, Topics.CLOCK,
-                                                      self.clock_callback, CLOCK_QOS, raw=True)
+        self.subs['clock'] = self.create_subscription(
+            Clock, Topics.CLOCK, Drained(self.clock_callback), CLOCK_QOS, raw=True)
         self.start_client = self.create_client(Trigger, 'plant/start')
 
     # ------------------------------------------------------------------ callbacks
@@ -878,6 +881,30 @@ class Collector(Node):
             if k > last[key]:
                 last[key] = k
         return callback
+
+    def drain(self):
+        """
+        Take and file every message the sample and ``/clock`` subscriptions hold.
+
+        Those subscriptions are not dispatched per message by the executor
+        (:mod:`flexarm_ros.nodes.drain`: at 1 kHz that costs more CPU than the
+        loop's nodes); the orchestrator's spin thread calls this every
+        :data:`DRAIN_PERIOD`, and once more before the series are read.
+
+        Returns
+        -------
+        int
+            Messages taken.
+
+        """
+        count = 0
+        for sub in self.subs.values():
+            callback = sub.callback
+            if isinstance(callback, Drained):
+                for data in take_all(sub):
+                    callback(data)
+                    count += 1
+        return count
 
     def events_callback(self, msg):
         """Keep every ``sim/events`` payload: the ground truth of the run's events."""
@@ -987,6 +1014,10 @@ class Collector(Node):
             the last known value, ``dls`` False).
 
         """
+        try:
+            self.drain()  # what came since the spin thread's last batch
+        except Exception:  # noqa: B902 - the context may be gone after the stop
+            pass
         n = self.n if n is None else int(n)
         sc = self.scenario
         d = {key: arr[:n].copy() for key, arr in self.data.items()}
@@ -1418,9 +1449,16 @@ class GraphRun:
         # spin_once in a loop, not spin(): EventsExecutor.spin() busy-waits (100 % of a
         # core when idle, rclpy 7.1) and does not return on shutdown from another thread.
         executor, context, stop = self.executor, self.context, self._stop_spin
+        drain = self.collector.drain
+        next_drain = 0.0
         try:
             while not stop.is_set() and context.ok():
-                executor.spin_once(timeout_sec=_SPIN_TIMEOUT)
+                executor.spin_once(timeout_sec=DRAIN_PERIOD)
+                now = time.monotonic()
+                if now >= next_drain:
+                    next_drain = now + DRAIN_PERIOD
+                    with self.collector.lock:
+                        drain()
         except ExternalShutdownException:
             pass
         except Exception as exc:  # noqa: B902 - reported by check()
@@ -1593,6 +1631,10 @@ class GraphRun:
         col = self.collector
         series = {}
         if col is not None and col.collect:
+            try:
+                col.drain()
+            except Exception:  # noqa: B902 - the context may be gone after the stop
+                pass
             n = col.n if self.status == 'ok' else col.samples_done()
             series = col.series(n)
         graph = self.graph_facts()

@@ -16,6 +16,7 @@ import json
 import math
 import os
 import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 import numpy as np
@@ -625,10 +626,29 @@ class FlexarmNode(Node):
             self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
         self.param_specs = {}
         self.param_values = {}
+        self._throttle = {}
         self.status_name = f'{self.get_fully_qualified_name()}: {component}'
         self.hardware_id = self.get_namespace().strip('/') or NAMESPACE
         self.diagnostics_publisher = self.create_publisher(
             DiagnosticArray, Topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+
+    def log_throttled(self, level, message, period=1.0):
+        """
+        Log ``message`` at ``level`` at most once per ``period`` wall seconds per call site.
+
+        rclpy's own ``throttle_duration_sec`` finds the caller's frame and
+        source file on every call, logged or not (hundreds of microseconds):
+        on a per-sample path that cost more than the sample's work.
+        """
+        frame = sys._getframe(1)
+        key = (frame.f_code, frame.f_lineno)
+        now = time.monotonic()
+        last = self._throttle.get(key)
+        if last is not None and now - last < period:
+            return False
+        self._throttle[key] = now
+        getattr(self.get_logger(), level)(message)
+        return True
 
     def declare_specs(self, specs):
         """

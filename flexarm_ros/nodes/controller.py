@@ -140,8 +140,8 @@ class ControllerNode(FlexarmNode):
             ns, thc_hat = self._estimate_layout.decode(data)
         except MessageError as exc:
             self.rejected += 1
-            self.get_logger().warning(f'estimated_encoders message rejected: {exc}',
-                                      throttle_duration_sec=_WARN_THROTTLE)
+            self.log_throttled('warning', f'estimated_encoders message rejected: {exc}',
+                               _WARN_THROTTLE)
             return
         last = self._last_ns
         if last is not None and last - _JUMP_BACK_NS <= ns <= last:

@@ -80,6 +80,7 @@ from flexarm_ros.core.yamlsafe import safe_load
 from flexarm_ros.nodes.common import (
     CLOCK_QOS, EVENTS_QOS, FlexarmNode, ParamSpec, run, steady_clock, time_from_ns,
     Topics)
+from flexarm_ros.nodes.drain import Drained, DrainedSubscriptions, take_latest
 
 __all__ = [
     'EVENTS_QOS',
@@ -378,7 +379,7 @@ class _Job:
         self.commit = None
 
 
-class InjectorNode(FlexarmNode):
+class InjectorNode(DrainedSubscriptions, FlexarmNode):
     """
     Fires faults and collisions into the plant through its ``events`` parameter.
 
@@ -390,7 +391,7 @@ class InjectorNode(FlexarmNode):
     """
 
     def __init__(self, **kwargs):
-        super().__init__('injector', 'injector', **kwargs)
+        super().__init__('injector', 'injector', sim_time=False, **kwargs)
         self.declare_specs(injector_specs())
         self.schedule = self._load_schedule(self.param_values['scenario'])
         #: Events this node fired that are still in the plant's list (normalized dicts).
@@ -399,8 +400,7 @@ class InjectorNode(FlexarmNode):
         self.clears = 0
         self.rejections = 0
         self.schedule_sent = False
-        #: The plant's latest ``/clock`` [ns], None before the first.
-        self.clock_ns = None
+        self._clock_ns = None
         # the request queue: the callbacks of the services, the tick timer and the
         # plant's answers may run in several threads (MultiThreadedExecutor)
         self._lock = threading.RLock()
@@ -414,8 +414,9 @@ class InjectorNode(FlexarmNode):
             name: self.resolve_service_name(f'{PLANT_NODE}/{name}')
             for name in ('get_parameters', 'set_parameters')}
         self.events_publisher = self.create_publisher(String, EVENTS_TOPIC, EVENTS_QOS)
+        # not dispatched per message (1 kHz): the latest is taken when "now" is needed
         self.clock_subscription = self.create_subscription(
-            Clock, Topics.CLOCK, self.clock_callback, CLOCK_QOS, raw=True)
+            Clock, Topics.CLOCK, Drained(self.clock_callback), CLOCK_QOS, raw=True)
         self.fire_service = self._create_trigger('fire', self.fire_callback)
         self.clear_service = self._create_trigger('clear', self.clear_callback)
         self._tick_timer = self.create_timer(_TICK, self._tick, clock=steady_clock(),
@@ -447,7 +448,15 @@ class InjectorNode(FlexarmNode):
 
     def clock_callback(self, data):
         """Track the plant's sim time from a serialized ``rosgraph_msgs/Clock``."""
-        self.clock_ns = clock_ns_from_cdr(data)
+        self._clock_ns = clock_ns_from_cdr(data)
+
+    @property
+    def clock_ns(self):
+        """The plant's latest ``/clock`` [ns] (taken now from the subscription), None before."""
+        data = take_latest(self.clock_subscription)
+        if data is not None:
+            self.clock_callback(data)
+        return self._clock_ns
 
     @property
     def now(self):
@@ -606,8 +615,7 @@ class InjectorNode(FlexarmNode):
         self._schedule_job = None
         name = self.param_values['scenario']
         if error.unreachable:
-            self.get_logger().warning(f'scenario {name!r}: {error}; retrying',
-                                      throttle_duration_sec=_WARN_THROTTLE)
+            self.log_throttled('warning', f'scenario {name!r}: {error}; retrying', _WARN_THROTTLE)
             return
         self.schedule_sent = True
         self._cancel_schedule()
@@ -784,7 +792,7 @@ class InjectorNode(FlexarmNode):
             'queued': len(self._queue),
             'scenario': self.param_values['scenario'] or '-',
             'scenario_sent': self.schedule_sent,
-        })
+        }, self.clock_ns or 0)
 
 
 def main(args=None):

@@ -197,8 +197,7 @@ class MonitorNode(FlexarmNode):
             ns, values = layout.decode(data, 'position')
         except MessageError as exc:
             self.rejected += 1
-            self.get_logger().warning(f'{topic} message rejected: {exc}',
-                                      throttle_duration_sec=_WARN_THROTTLE)
+            self.log_throttled('warning', f'{topic} message rejected: {exc}', _WARN_THROTTLE)
             return
         guard = self.stream_guards[key]
         before = guard.newest
@@ -226,8 +225,7 @@ class MonitorNode(FlexarmNode):
             eps, flag = self.monitor.update(measured, estimated, ns / 1e9)
         except ValueError as exc:
             self.rejected += 1
-            self.get_logger().warning(f'monitor sample rejected: {exc}',
-                                      throttle_duration_sec=_WARN_THROTTLE)
+            self.log_throttled('warning', f'monitor sample rejected: {exc}', _WARN_THROTTLE)
             return
         self.samples += 1
         eps = float(eps)

@@ -192,8 +192,7 @@ class ObserverNode(FlexarmNode):
                 ns, values = layout.decode(data)
             except MessageError as exc:
                 self.rejected += 1
-                self.get_logger().warning(f'{topic} message rejected: {exc}',
-                                          throttle_duration_sec=_WARN_THROTTLE)
+                self.log_throttled('warning', f'{topic} message rejected: {exc}', _WARN_THROTTLE)
                 return
             if sensor:
                 before = self.guard.newest
@@ -256,9 +255,8 @@ class ObserverNode(FlexarmNode):
                 if not later:
                     return
                 self.samples_lost += self._integrate_to(later[0])
-                self.get_logger().warning(
-                    f'sample(s) lost before {later[0] * 1e-9:.4f} s: integrated with the held '
-                    f'inputs', throttle_duration_sec=_WARN_THROTTLE)
+                self.log_throttled('warning', f'sample(s) lost before {later[0] * 1e-9:.4f} s: '
+                                   f'integrated with the held inputs', _WARN_THROTTLE)
                 self._publish_estimate(self._cur)
                 continue
             inputs = self._inputs(cur)
@@ -284,10 +282,9 @@ class ObserverNode(FlexarmNode):
         """Overload: integrate to the newest complete sample, publish only its estimate."""
         count = self._integrate_to(target)
         self.skipped += count
-        self.get_logger().warning(
-            f'{count} samples behind the plant: integrated up to {target * 1e-9:.4f} s with '
-            f'the held inputs ({self.skipped} skipped estimates)',
-            throttle_duration_sec=_WARN_THROTTLE)
+        self.log_throttled('warning', f'{count} samples behind the plant: integrated up to '
+                           f'{target * 1e-9:.4f} s with the held inputs ({self.skipped} '
+                           f'skipped estimates)', _WARN_THROTTLE)
         self._publish_estimate(self._cur)
 
     def watchdog_callback(self):
@@ -300,10 +297,9 @@ class ObserverNode(FlexarmNode):
         u = self.buffer.get(_CMD, cur, self._held_u)
         ref = self.buffer.get(_REF, cur, self._held_ref)
         self.held_input_steps += 1
-        self.get_logger().warning(
-            f'no command/reference for sample {cur * 1e-9:.4f} s within '
-            f"{self.param_values['input_timeout']} s: stepping with the held inputs",
-            throttle_duration_sec=_WARN_THROTTLE)
+        self.log_throttled('warning', f'no command/reference for sample {cur * 1e-9:.4f} s within '
+                           f"{self.param_values['input_timeout']} s: stepping with the held "
+                           f'inputs', _WARN_THROTTLE)
         self._step(cur, self._sample(cur), u, ref)
         self._publish_estimate(self._cur)
         self._process()
@@ -323,9 +319,8 @@ class ObserverNode(FlexarmNode):
         k = index_from_ns(ns, self.dt)
         if stamp_ns(k, self.dt) != ns:
             self.off_grid += 1
-            self.get_logger().warning(
-                f'stamp {ns} ns is not on the grid of dt = {self.dt} s: is the plant '
-                f'running with another dt?', throttle_duration_sec=_WARN_THROTTLE)
+            self.log_throttled('warning', f'stamp {ns} ns is not on the grid of dt = {self.dt} s: '
+                               f'is the plant running with another dt?', _WARN_THROTTLE)
             return ns + stamp_ns(1, self.dt)
         return stamp_ns(k + 1, self.dt)
 
@@ -335,8 +330,8 @@ class ObserverNode(FlexarmNode):
             self.observer.step(y, u, ref, self.dt)
         except (ValueError, FloatingPointError) as exc:
             self.failures += 1
-            self.get_logger().error(f'observer step at {ns * 1e-9:.4f} s failed, estimate '
-                                    f'kept: {exc}', throttle_duration_sec=_WARN_THROTTLE)
+            self.log_throttled('error', f'observer step at {ns * 1e-9:.4f} s failed, estimate '
+                               f'kept: {exc}', _WARN_THROTTLE)
         self.steps += 1
         self._last_y = y
         self._held_u = u

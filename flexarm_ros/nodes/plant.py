@@ -553,15 +553,15 @@ class PlantNode(FlexarmNode):
             ns, u = self._command_layout.decode(data)
         except MessageError as exc:
             self.rejected += 1
-            self.get_logger().warning(f'torque command rejected ({exc}); holding the last '
-                                      f'valid command', throttle_duration_sec=_WARN_THROTTLE)
+            self.log_throttled('warning', f'torque command rejected ({exc}); holding the last '
+                               f'valid command', _WARN_THROTTLE)
             return
         verdict = self.gate.offer(ns, u)
         if verdict == 'future':
-            self.get_logger().warning(
-                f'torque command stamped {ns * 1e-9:.6g} s refused: more than '
-                f"{self.param_values['max_command_ahead']} samples after the current one "
-                f'({self.gate.current * 1e-9:.6g} s)', throttle_duration_sec=_WARN_THROTTLE)
+            self.log_throttled('warning', f'torque command stamped {ns * 1e-9:.6g} s refused: '
+                               f"more than {self.param_values['max_command_ahead']} samples "
+                               f'after the current one ({self.gate.current * 1e-9:.6g} s)',
+                               _WARN_THROTTLE)
             return
         if self.param_values['clock_mode'] == 'lockstep' and self._awaiting \
                 and self.gate.ready():
@@ -576,9 +576,9 @@ class PlantNode(FlexarmNode):
             return
         self.timeouts += 1
         k = self.plant.k
-        self.get_logger().warning(
-            f'no valid torque command for sample {k} within {waited:.3f} s: stepping with '
-            f'the held command ({self.timeouts} timeouts)', throttle_duration_sec=_WARN_THROTTLE)
+        self.log_throttled('warning', f'no valid torque command for sample {k} within '
+                           f'{waited:.3f} s: stepping with the held command ({self.timeouts} '
+                           f'timeouts)', _WARN_THROTTLE)
         self.publish_status(DiagnosticStatus.WARN, 'step timeout', self._status_values(),
                             self._stamp_ns(k))
         self._advance(self.gate.take()[0])

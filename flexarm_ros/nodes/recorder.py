@@ -701,8 +701,8 @@ class RecorderNode(FlexarmNode):
             level, message = DiagnosticStatus.WARN, 'messages dropped: the writer is behind'
         elif queued > max(1000, self.queue_size // 10):
             level, message = DiagnosticStatus.WARN, 'queue growing: the writer is behind'
-            self.get_logger().warning(f'{queued} messages waiting for the writer',
-                                      throttle_duration_sec=_WARN_THROTTLE)
+            self.log_throttled('warning', f'{queued} messages waiting for the writer',
+                               _WARN_THROTTLE)
         else:
             level, message = DiagnosticStatus.OK, 'recording'
         self._last_dropped = dropped
