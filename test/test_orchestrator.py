@@ -210,6 +210,9 @@ def test_separate_processes_match_the_offline_run(offline, record_property):
     assert '[flexarm-run] plant: started (lockstep, k = 0)' in log
     assert 'incompatible' not in log.lower(), [ln for ln in log.splitlines()
                                                if 'incompatible' in ln.lower()]
+    # the stop is clean: no node logs a FATAL line (the observer's watchdog timer did,
+    # when Python's SIGINT handler raised KeyboardInterrupt inside the callback)
+    assert '[FATAL]' not in log, [ln for ln in log.splitlines() if '[FATAL]' in ln]
     graph = result.graph
     assert graph['nodes'][-1] == 'controller' and graph['mode'] == 'processes'
     assert graph['step_timeouts'] == 0, graph
@@ -514,3 +517,38 @@ def test_cli_ctrl_c_shuts_the_graph_down(tmp_path):
 
 def test_executors_listed():
     assert {'single', 'multi'} <= set(EXECUTORS)
+
+
+def test_injected_events_reach_the_series_and_the_summary():
+    """The collector reads sim/events: events fired at run time are in the summary."""
+    import rclpy
+    from rclpy.context import Context
+
+    from flexarm_ros.orchestrator import Collector
+
+    sc = _scenario('nominal', ['duration=3'])
+    run = Simulation.from_scenario(apply_overrides(sc, [
+        'events=[{type: collision, start: 1.0, end: 2.0, preset: O1, force: [-1, -1]}]'])).run()
+    context = Context()
+    rclpy.init(context=context, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '0')))
+    try:
+        col = Collector(sc, 'injected', context=context)
+        try:
+            n = sc.n_steps
+            col.data['x'][:] = run['x'][:n]
+            col.data['applied'][:] = run['u_motor'][:n] + run['u_ext'][:n]
+            fired = {'type': 'collision', 'start': 1.0, 'end': 2.0, 'link': 1,
+                     'position': 1.0, 'force': [-1.0, -1.0], 'mapping': 'paper',
+                     'source': 'injector', 'action': 'fire', 'time': 1.0, 'preset': 'O1'}
+            col.event_payloads.append(json.dumps(fired))
+            events = col.events()
+            assert len(events) == 1 and events[0].start == 1.0 and events[0].end == 2.0
+            series = col.series()
+            np.testing.assert_allclose(series['u_ext'], run['u_ext'][:n], atol=1e-12)
+            assert np.any(series['u_ext'] != 0.0)
+            summary = summarize(series, events, sc.dt, sc.name)
+            assert len(summary['events']) == 1
+        finally:
+            col.destroy_node()
+    finally:
+        rclpy.try_shutdown(context=context)
