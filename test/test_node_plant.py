@@ -93,7 +93,7 @@ def test_parameters_have_descriptors(ros, ns, cleanup):
     assert plant.get_parameter('autostart').value is True
     assert all(d.description for d in desc.values())
     values = ros.result(client.get_parameters(['use_sim_time', 'dt', 'model.l1'])).values
-    assert values[0].bool_value is True
+    assert values[0].bool_value is False  # the plant publishes /clock, it does not follow it
     assert values[1].double_value == 1e-3
     assert values[2].double_value == 0.3
 

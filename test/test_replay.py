@@ -757,6 +757,10 @@ def test_rediagnosis_reproduces_the_recorded_estimates_and_flags(
         recorded_eps = [reader.decode(m).data
                         for m in reader.messages(f'{arm.ns}/monitor/epsilon')]
     got = {ns_from_stamp(m.header.stamp): np.r_[m.position, m.velocity] for m in col.get('xhat')}
+    # the observer publishes xhat_n right after its last step (one sample past the bag)
+    last = max(recorded)
+    assert set(got) - set(recorded) <= {last + (last - sorted(recorded)[-2])}
+    got = {t: value for t, value in got.items() if t in recorded}
     assert sorted(got) == sorted(recorded) and len(got) == n
     diff = max(np.max(np.abs(got[t] - recorded[t])) for t in recorded)
     assert diff <= 1e-9, f'max |xhat - recorded| = {diff:.3g}'

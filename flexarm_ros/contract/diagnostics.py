@@ -69,6 +69,7 @@ def diagnostic_array(name, hardware, level, message, values, stamp):
     level : bytes
         ``DiagnosticStatus.OK``, ``WARN`` or ``ERROR``.
     message : str
+        The status message.
     values : dict
         Key-values (formatted with :func:`format_value`).
     stamp : int or builtin_interfaces.msg.Time
@@ -94,6 +95,7 @@ def plant_status(clock_mode, k, dt, counters, throughput):
     Parameters
     ----------
     clock_mode : str
+        ``'lockstep'`` or ``'realtime'``.
     k : int
         Current step.
     dt : float

@@ -254,6 +254,7 @@ def split_applied_torque(applied, x, t, rows, p):
     rows : numpy.ndarray
         Collision table (:func:`collision_table`) of the run's events.
     p : FlexarmParams
+        The model.
 
     Returns
     -------
