@@ -13,11 +13,10 @@ with their terminating NUL; an empty sequence has no alignment padding after
 its length).
 """
 
-import struct
 
 from rclpy.serialization import serialize_message
 
-__all__ = ['JointStateEncoder', 'cdr_size', 'serialize']
+__all__ = ['cdr_size', 'serialize']
 
 _PRIMITIVE = {
     'boolean': 1, 'octet': 1, 'char': 1, 'int8': 1, 'uint8': 1, 'byte': 1,
@@ -156,75 +155,3 @@ def serialize(msg):
     if size is not None and size < len(data):
         return data[:size]
     return data
-
-
-class JointStateEncoder:
-    """
-    CDR bytes of ``sensor_msgs/JointState`` messages of one shape, without rclpy.
-
-    The names, the empty ``frame_id`` and the array lengths are fixed, so the
-    encoding is a template in which only the stamp and the doubles change:
-    writing many messages of one topic (``flexarm-sim --record``) costs a
-    couple of microseconds each instead of building, serializing and sizing an
-    rclpy message. The bytes are those a DDS subscriber receives for the same
-    message (little-endian CDR, padding zeroed).
-
-    Parameters
-    ----------
-    names : sequence of str
-        ``name``.
-    position, velocity, effort : int
-        Lengths of the three arrays (0: empty).
-
-    """
-
-    _STAMP = struct.Struct('<iI')
-
-    def __init__(self, names, position=0, velocity=0, effort=0):
-        buf = bytearray(b'\x00\x01\x00\x00')  # encapsulation: plain CDR, little endian
-        buf += bytes(8)  # stamp
-        buf += struct.pack('<I', 1) + b'\x00'  # frame_id ''
-
-        def pad(size):
-            buf.extend(bytes((-(len(buf) - _HEADER)) % size))
-
-        pad(4)
-        buf += struct.pack('<I', len(names))
-        for name in names:
-            pad(4)
-            data = name.encode('utf-8') + b'\x00'
-            buf += struct.pack('<I', len(data)) + data
-        self.slots = []
-        for count in (position, velocity, effort):
-            pad(4)
-            buf += struct.pack('<I', count)
-            if count:
-                pad(8)
-                self.slots.append((len(buf), struct.Struct(f'<{count}d')))
-                buf += bytes(8 * count)
-            else:
-                self.slots.append(None)
-        self.template = bytes(buf)
-
-    def encode(self, ns, position=(), velocity=(), effort=()):
-        """
-        Return the CDR bytes of the message stamped ``ns`` with these values.
-
-        Parameters
-        ----------
-        ns : int
-            ``header.stamp`` in integer nanoseconds (non-negative).
-        position, velocity, effort : sequence of float
-            Exactly as many values as the lengths given to the constructor.
-
-        Returns
-        -------
-        bytes
-
-        """
-        buf = bytearray(self.template)
-        self._STAMP.pack_into(buf, _HEADER, ns // 1_000_000_000, ns % 1_000_000_000)
-        for slot, values in zip(self.slots, (position, velocity, effort)):
-            if slot is not None:
-                slot[1].pack_into(buf, slot[0], *values)
-        return bytes(buf)
