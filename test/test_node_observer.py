@@ -136,7 +136,7 @@ def test_descriptors_and_qos(ros, ns, cleanup):
 
 def test_buffers_by_stamp_steps_once_and_recovers(ros, ns, cleanup):
     feeder = Feeder(ros, ns)
-    observer = _observer(ros, ns, initial_estimate=XHAT0, input_timeout=0.1)
+    observer = _observer(ros, ns, initial_estimate=XHAT0, input_timeout=0.1, max_lag=2)
     feeder.connect()
     ref_obs = _reference_observer()
 

@@ -123,7 +123,7 @@ def observer_status(lambda_min, dls_used, steps, field, counters):
     values = {'lambda_min': lambda_min, 'dls_used': dls_used, 'steps': steps, 'field': field}
     for key in ('samples_lost', 'held_input_steps', 'rejected_messages', 'stale_messages',
                 'failed_steps', 'off_grid_stamps', 'time_resets', 'unconfirmed_jumps',
-                'skipped_estimates'):
+                'skipped_estimates', 'republished_estimates'):
         values[key] = counters.get(key, 0)
     return values
 

@@ -514,6 +514,10 @@ def scenario_parameters(scenario, clock_mode='lockstep', integrator='rk4'):
         'observer.sigma': float(obs.sigma),
         'initial_estimate': [float(v) for v in scenario.xhat0],
         'dt': float(scenario.dt),
+        # realtime: skip to the newest sample when starved instead of building a backlog
+        'max_lag': 2 if clock_mode == 'realtime' else 0,
+        # a lost (best-effort) estimate is sent again instead of stalling the loop
+        'republish_after': 0.05,
     })
     controller = dict(gains)
     controller.update(reference_parameters(ctrl.reference))

@@ -19,8 +19,10 @@ def run_node(name, args=None):
     """Import ``flexarm_ros.nodes.<name>`` with the signal handler installed; run its main."""
     signals.install()
     try:
-        signals.begin()
+        # imported while the handler only records (a signal raised into an extension
+        # module's import turns into its ImportError), then acted upon
         module = importlib.import_module(f'flexarm_ros.nodes.{name}')
+        signals.begin()
     except signals.Interrupted:
         return 0
     return module.main(args)

@@ -16,7 +16,12 @@ observer -> controller, with the plant in parallel. The first estimate
 Each stamp is stepped exactly once and in order. A sample whose sensors
 never arrive (a later one is complete) is integrated over with the held
 inputs; inputs still missing ``input_timeout`` wall seconds after a later
-sample is complete are replaced by the held ones. When the newest complete
+sample is complete are replaced by the held ones. An estimate whose inputs
+have not come ``republish_after`` wall seconds after it was published is
+published once more (``republished_estimates``): the estimates are best
+effort, and a lost one would leave the controller without a sample to answer
+and the lockstep plant waiting ``step_timeout``; the controller ignores a
+copy of an estimate it answered. When the newest complete
 sample is more than ``max_lag`` samples ahead of the estimate (a realtime
 plant that went on while this node was starved of CPU), the observer
 integrates up to it with the held inputs and publishes only the newest
@@ -49,11 +54,13 @@ from flexarm_ros.nodes.common import (
     check_model, controller_gain_specs, dt_spec, FlexarmNode, model_specs, observer_specs,
     ParamSpec, run, steady_clock)
 
-__all__ = ['ObserverNode', 'STRUCTURAL', 'main']
+__all__ = ['ObserverNode', 'REPUBLISH_AFTER', 'STRUCTURAL', 'main']
 
 #: Parameters that define the run: changes are refused once estimation has started.
 STRUCTURAL = ('initial_estimate', 'dt')
 _WATCHDOG_PERIOD = 0.02
+#: ``republish_after`` that ``flexarm-run`` sets [s].
+REPUBLISH_AFTER = 0.05
 #: Buffered messages kept per input (the oldest are dropped beyond).
 _MAX_PENDING = 1000
 _WARN_THROTTLE = 1.0
@@ -82,10 +89,17 @@ class ObserverNode(FlexarmNode):
                       'Wall time to wait for the command/reference of a sample once a later '
                       'sample is complete, before stepping with the held inputs [s]',
                       lo=0.0, hi=MAX_DURATION, strict=True),
-            ParamSpec('max_lag', 2,
+            ParamSpec('republish_after', 0.0,
+                      'Wall time after which an estimate whose inputs have not come is '
+                      'published once more (estimated_encoders is best effort: a lost one '
+                      'leaves the controller nothing to answer) [s]; 0 = never '
+                      f'(flexarm-run sets {REPUBLISH_AFTER})', lo=0.0, hi=MAX_DURATION),
+            ParamSpec('max_lag', 0,
                       'Realtime overload: when the newest complete sample is more than this '
                       'many samples ahead of the estimate, integrate up to it with the held '
-                      'inputs and publish only the newest estimate; 0 = never',
+                      'inputs and publish only the newest estimate; 0 = never (every sample '
+                      'answered, as a replay or re-diagnosis needs; flexarm-run sets 2 in '
+                      'realtime)',
                       lo=0, hi=1_000_000),
         ])
         self.observer = self._build_observer(self.param_values)
@@ -118,6 +132,9 @@ class ObserverNode(FlexarmNode):
         self.failures = 0
         self.off_grid = 0
         self.resets = 0
+        self.republished = 0
+        self._published_wall = None
+        self._republish_done = True
         self.guard = StreamGuard()
         self.buffer = StampBuffer((_ENC, _TIP, _CMD, _REF), _MAX_PENDING)
         self._reset_stream()
@@ -289,6 +306,14 @@ class ObserverNode(FlexarmNode):
 
     def watchdog_callback(self):
         """Step with the held inputs when those of the current sample are overdue."""
+        after = self.param_values['republish_after']
+        if after > 0.0 and self._cur is not None and not self._republish_done \
+                and time.monotonic() - self._published_wall > after \
+                and self._inputs(self._cur) is None:
+            # the controller has not answered: the best-effort estimate may have been lost
+            self._republish_done = True
+            self.republished += 1
+            self._send_estimate(self._cur)
         if self._cur is None or self._later_since is None:
             return
         if time.monotonic() - self._later_since < self.param_values['input_timeout']:
@@ -341,11 +366,16 @@ class ObserverNode(FlexarmNode):
         self._later_since = None
         self.buffer.drop_before(nxt)
 
-    def _publish_estimate(self, ns):
-        """Step 2: ``estimated_encoders`` then ``estimated_state``, stamped ``ns``."""
+    def _send_estimate(self, ns):
         self.estimated_encoders_publisher.publish(
             self._thc_layout.encode(ns, self.observer.clamped))
         self.estimated_state_publisher.publish(self._xhat_layout.encode(ns, self.observer.xhat))
+
+    def _publish_estimate(self, ns):
+        """Step 2: ``estimated_encoders`` then ``estimated_state``, stamped ``ns``."""
+        self._send_estimate(ns)
+        self._published_wall = time.monotonic()
+        self._republish_done = False
         second = ns // 1_000_000_000
         if second != self._last_second:
             self._last_second = second
@@ -374,6 +404,7 @@ class ObserverNode(FlexarmNode):
                 'time_resets': self.resets,
                 'unconfirmed_jumps': self.unconfirmed_jumps,
                 'skipped_estimates': self.skipped,
+                'republished_estimates': self.republished,
             }), stamp)
 
 
