@@ -98,17 +98,6 @@ RATES = (250, 500, 1000, 2000)
 MIN_REAL_TIME_FACTOR = 0.95
 #: Node processes whose CPU is reported.
 _NODES = ('plant', 'observer', 'controller', 'monitor', 'injector')
-_TICK = os.sysconf('SC_CLK_TCK')
-
-
-def _cpu_seconds(pid):
-    """User + system CPU time of a process [s] (from ``/proc``), None if it is gone."""
-    try:
-        with open(f'/proc/{pid}/stat', encoding='ascii') as stream:
-            fields = stream.read().rsplit(')', 1)[1].split()
-    except OSError:
-        return None
-    return (int(fields[11]) + int(fields[12])) / _TICK
 
 
 def _cpu_snapshot(run):
@@ -117,7 +106,7 @@ def _cpu_snapshot(run):
     for name, proc in run.processes.items():
         pid = proc.pid
         if pid is not None:
-            out[name] = _cpu_seconds(pid)
+            out[name] = floor.cpu_seconds(pid)
     return out
 
 

@@ -543,7 +543,8 @@ def _role_main(args):
 # ----------------------------------------------------------------------------
 # The caller's side.
 
-def _cpu_seconds(pid):
+def cpu_seconds(pid):
+    """User + system CPU time of a process [s] (from ``/proc``), None if it is gone."""
     try:
         with open(f'/proc/{pid}/stat', encoding='ascii') as stream:
             fields = stream.read().rsplit(')', 1)[1].split()
@@ -751,7 +752,7 @@ def run_floor(chain='minimal', mode='realtime', seconds=10.0, domain_id=None, en
 
         def snapshot(event):
             if event['event'] in ('measure', 'end'):
-                cpu[event['event']] = (event['k'], {name: _cpu_seconds(p.proc.pid)
+                cpu[event['event']] = (event['k'], {name: cpu_seconds(p.proc.pid)
                                                     for name, p in procs.items()})
         procs['plant'].send('go')
         events = _wait_for(lines, procs, lambda ev: any(e['event'] == 'result' for e in ev),

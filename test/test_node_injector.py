@@ -27,6 +27,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
+from flexarm_ros.contract.codec import decode_clock
 from flexarm_ros.core.params import model_params
 from flexarm_ros.core.perturbations import Collision, Fault, PerturbationSet
 from flexarm_ros.core.plant import Plant
@@ -35,7 +36,7 @@ from flexarm_ros.nodes.common import (
     COMMAND_QOS, DIAGNOSTICS_QOS, index_from_ns, joint_state, JOINTS, make_node_executor,
     NODE_EXECUTORS, SENSOR_QOS, stamp_from_ns, stamp_ns)
 from flexarm_ros.nodes.injector import (
-    clock_ns_from_cdr, event_from_parameters, EVENTS_QOS, InjectorNode, MAX_QUEUED)
+    event_from_parameters, EVENTS_QOS, InjectorNode, MAX_QUEUED)
 from flexarm_ros.nodes.plant import PlantNode
 
 X0 = [0.3, -0.2, 0.01, -0.005, 0.1, 0.0, 0.0, 0.0]
@@ -577,10 +578,10 @@ def test_runs_on_the_events_executor(ros, ns, cleanup):
                                       2 ** 31 * 10 ** 9 - 1])
 def test_clock_decoded_from_the_raw_message(ns_value):
     data = serialize_message(Clock(clock=stamp_from_ns(ns_value)))
-    assert clock_ns_from_cdr(data) == ns_value
+    assert decode_clock(data) == ns_value
     seconds, nanoseconds = divmod(ns_value, 10 ** 9)
     big_endian = bytes([0, 0, 0, 0]) + struct.pack('>iI', seconds, nanoseconds)
-    assert clock_ns_from_cdr(big_endian) == ns_value
+    assert decode_clock(big_endian) == ns_value
 
 
 # ---------------------------------------------------------------------------- scenario

@@ -42,8 +42,8 @@ EventsExecutor included, and a lock keeps the queue consistent under the
 MultiThreadedExecutor.
 
 Times are sim times: "now" is the plant's latest ``/clock`` (a raw
-subscription, decoded with :func:`clock_ns_from_cdr`: it arrives at the
-plant's rate), a negative or past ``event.start`` means now,
+subscription taken when needed, decoded with the contract's
+:func:`~flexarm_ros.contract.codec.decode_clock`), a negative or past ``event.start`` means now,
 ``event.duration`` 0 means until cleared.
 Every accepted event is published on ``sim/events``, reliable and
 transient-local so that a recorder joining late still gets them: a
@@ -59,7 +59,6 @@ import collections
 import functools
 import json
 import math
-import struct
 import threading
 import time
 
@@ -73,6 +72,7 @@ from std_msgs.msg import String
 from std_srvs.srv import Trigger
 import yaml
 
+from flexarm_ros.contract.codec import decode_clock, MessageError
 from flexarm_ros.core.scenario import (
     ActuatorFault, COLLISION_PRESETS, load_scenario, MAX_DURATION, scenario_from_dict,
     ScenarioError)
@@ -90,7 +90,6 @@ __all__ = [
     'MAX_QUEUED',
     'PRESETS',
     'REQUEST_QOS',
-    'clock_ns_from_cdr',
     'event_from_parameters',
     'injector_specs',
     'main',
@@ -125,9 +124,6 @@ _SCHEDULE_POLL = 0.1
 #: Period of the wall timer that runs while requests wait: deadlines, services [s].
 _TICK = 0.02
 _WARN_THROTTLE = 5.0
-# builtin_interfaces/Time after the 4-byte CDR encapsulation header: int32 sec, uint32 nanosec
-_TIME_LE = struct.Struct('<iI')
-_TIME_BE = struct.Struct('>iI')
 
 
 class _PresetSpec(ParamSpec):
@@ -300,18 +296,6 @@ def event_from_parameters(values, now):
         raise ValueError(str(exc).replace('events[0].', 'event.', 1)) from None
 
 
-def clock_ns_from_cdr(data):
-    """
-    Sim time [ns] of a serialized ``rosgraph_msgs/Clock`` (a raw subscription's bytes).
-
-    The message is one ``builtin_interfaces/Time``: int32 ``sec`` and uint32
-    ``nanosec`` after the 4-byte encapsulation header, whose second byte is 1
-    for little-endian CDR and 0 for big-endian.
-    """
-    sec, nanosec = (_TIME_LE if data[1] else _TIME_BE).unpack_from(data, 4)
-    return sec * _NS_PER_S + nanosec
-
-
 def _overlapping_fault(event, events):
     """Return the first fault of ``events`` on ``event``'s motor overlapping it, or None."""
     if event['type'] != ActuatorFault.type:
@@ -448,7 +432,10 @@ class InjectorNode(DrainedSubscriptions, FlexarmNode):
 
     def clock_callback(self, data):
         """Track the plant's sim time from a serialized ``rosgraph_msgs/Clock``."""
-        self._clock_ns = clock_ns_from_cdr(data)
+        try:
+            self._clock_ns = decode_clock(data)
+        except MessageError:  # not a plain CDR Clock: the last good time stays
+            pass
 
     @property
     def clock_ns(self):

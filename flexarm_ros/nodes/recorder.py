@@ -92,7 +92,6 @@ import operator
 import os
 import queue
 import signal
-import struct
 import threading
 import time
 
@@ -110,6 +109,7 @@ from rosgraph_msgs.msg import Clock
 import yaml
 
 from flexarm_ros.bag import BagError, BagWriter, COMPRESSIONS, DEFAULT_CHUNK_SIZE, message_class
+from flexarm_ros.contract.codec import decode_stamp, MessageError
 from flexarm_ros.nodes.common import FlexarmNode, ParamSpec, run, steady_clock, Topics
 
 __all__ = ['RecorderNode', 'default_path', 'main', 'recorder_specs']
@@ -120,8 +120,6 @@ GLOBAL_TOPICS = (Topics.CLOCK, Topics.DIAGNOSTICS)
 EXCLUDED_TOPICS = ('/rosout', '/parameter_events')
 #: First field types whose stamp is the message's publish time.
 _STAMP_FIELDS = ('std_msgs/Header', 'builtin_interfaces/Time')
-_LE = struct.Struct('<iI')
-_BE = struct.Struct('>iI')
 _STATUS_PERIOD = 1.0
 _WARN_THROTTLE = 5.0
 #: Wall time the writer thread gets to drain the queue at the stop [s].
@@ -187,12 +185,6 @@ def _qos_needed(infos):
                     for i in infos)
     return (ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
             DurabilityPolicy.TRANSIENT_LOCAL if transient else DurabilityPolicy.VOLATILE)
-
-
-def _stamp_ns(data):
-    """Return the ``sec, nanosec`` after the CDR encapsulation header, in ns."""
-    sec, nsec = (_LE if data[1] == 1 else _BE).unpack_from(data, 4)
-    return sec * 1_000_000_000 + nsec
 
 
 class _Topic:
@@ -627,7 +619,10 @@ class RecorderNode(FlexarmNode):
         for received_ns, data, rec in items:
             pub_ns = None
             if rec.stamped and len(data) >= 12:
-                stamp = _stamp_ns(data)
+                try:
+                    stamp = decode_stamp(data)
+                except MessageError:  # not plain CDR: no stamp to read
+                    stamp = 0
                 if rec.is_clock:
                     sim_ns = stamp
                 if stamp > 0:
