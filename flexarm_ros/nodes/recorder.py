@@ -100,7 +100,6 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock_type import ClockType
 from rclpy.exceptions import InvalidHandle
 from rclpy.logging import get_logger
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
@@ -111,6 +110,7 @@ import yaml
 from flexarm_ros.bag import BagError, BagWriter, COMPRESSIONS, DEFAULT_CHUNK_SIZE, message_class
 from flexarm_ros.contract.codec import decode_stamp, MessageError
 from flexarm_ros.nodes.common import FlexarmNode, ParamSpec, run, steady_clock, Topics
+from flexarm_ros.nodes.drain import Drained, DrainedSubscriptions
 
 __all__ = ['RecorderNode', 'default_path', 'main', 'recorder_specs']
 
@@ -202,9 +202,9 @@ class _Topic:
         self.received = 0
 
 
-class _Drained:
+class _Drained(Drained):
     """
-    The callback of a drained subscription; marks it so the executor leaves it alone.
+    The callback of a drained subscription (:class:`~flexarm_ros.nodes.drain.Drained`).
 
     Called only if an executor dispatched the subscription after all: the
     message joins the next batch, stamped with the time of the call.
@@ -213,6 +213,7 @@ class _Drained:
     __slots__ = ('rec', 'node')
 
     def __init__(self, rec, node):
+        super().__init__()
         self.rec = rec
         self.node = node
 
@@ -221,7 +222,7 @@ class _Drained:
         self.node._stray.append((time.time_ns(), data, self.rec))
 
 
-class RecorderNode(FlexarmNode):
+class RecorderNode(DrainedSubscriptions, FlexarmNode):
     """
     Records topics into an MCAP file: batches drained from the subscriptions, a writer thread.
 
@@ -331,17 +332,14 @@ class RecorderNode(FlexarmNode):
         The subscriptions an executor dispatches: not the drained ones.
 
         Every rclpy executor enumerates a node's subscriptions through this
-        property; the drained ones (their callback is a :class:`_Drained`)
+        property; the drained ones (:class:`~flexarm_ros.nodes.drain.DrainedSubscriptions`)
         and the ``/clock`` subscription of rclpy's ``TimeSource`` (the drain
         sets the node clock) are left out. All of them are still the node's:
         ``destroy_subscription`` and ``destroy_node`` destroy them.
         """
-        for sub in Node.subscriptions.fget(self):
-            callback = sub.callback
-            if isinstance(callback, _Drained) or \
-                    isinstance(getattr(callback, '__self__', None), TimeSource):
-                continue
-            yield sub
+        for sub in DrainedSubscriptions.subscriptions.fget(self):
+            if not isinstance(getattr(sub.callback, '__self__', None), TimeSource):
+                yield sub
 
     # ------------------------------------------------------------------ parameters
 
