@@ -23,13 +23,20 @@ Prints, in one run (variants compared in one invocation run alternately,
   ``commands_on_time``)), the real-time factor the plant's timer achieved (a
   rate counts as kept only with fewer than 1 % misses and at least 0.95 x
   real time: a plant whose timer falls behind waits for the commands), the
-  sensor-to-command latency and the jitter of the plant's timer (a probe node
-  in its own context and thread subscribes to ``encoders`` and
-  ``torque_command``: wall receive time of the command of step ``k`` minus
-  that of the encoders of step ``k``, and the encoders' inter-arrival time
-  minus ``dt``; the plant does not expose them itself). The realtime runs
-  are separate processes with the collector off (``/diagnostics`` only), so
-  that it does not take CPU from the loop;
+  sensor-to-command latency as the plant measures it (its
+  :class:`~flexarm_ros.core.stepping.LatencyMeter` on ``/diagnostics``: the
+  receive time of the command answering ``y_k`` minus the send time of
+  ``y_k``, as the floor's plant measures it) and the CPU per step of every
+  process; ``--probe`` adds a probe node in this process (its own context and
+  thread) for the jitter of the plant's timer, at the price of CPU taken from
+  the graph (about a third of a core at 250 Hz). The realtime runs are
+  separate processes with the collector off (``/diagnostics`` only), so that
+  it does not take CPU from the loop; ``--recording`` adds a run with the
+  recorder on (the bag checked for every step of ``sim/state``,
+  ``encoders`` and ``torque_command``), ``--busy-core`` one with a core kept
+  busy by an unrelated process;
+* ``--experiment-c [RATE ...]``: experiment C in realtime as ``flexarm-run``
+  runs it, its 2 -> 3 switch against the offline run's at the same ``dt``;
 * ``--floor`` (on unless ``--no-floor``): the floor of those figures, the
   simplest rclpy programs doing the same job on this machine at the same
   moment (``bench/floor.py``: bare raw-bytes processes plant -> observer ->
@@ -66,6 +73,7 @@ import array
 import contextlib
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import threading
@@ -82,13 +90,18 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64
 
+from flexarm_ros.bag import BagError, open_bag
 from flexarm_ros.contract.codec import decode_stamp
+from flexarm_ros.contract.topics import full_topic
+from flexarm_ros.core.metrics import flag_switches
 from flexarm_ros.core.scenario import apply_overrides, load_scenario
+from flexarm_ros.core.simulator import Simulation
 from flexarm_ros.nodes.common import (
     COMMAND_QOS, EXECUTOR_ENV, JOINTS, JointStateMessage, make_node_executor, NODE_EXECUTORS,
     SENSOR_QOS, steady_clock, Topics)
 from flexarm_ros.orchestrator import (
-    DEFAULT_EXECUTOR, EXECUTORS, GraphRun, normalize_namespace, ros_environment, RunOptions)
+    DEFAULT_EXECUTOR, EXECUTORS, GraphRun, normalize_namespace, ros_environment, run_graph,
+    RunOptions)
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import floor  # noqa: E402, I100 - bench/floor.py, the floor baselines (bench/ is no package)
@@ -97,13 +110,16 @@ RATES = (250, 500, 1000, 2000)
 #: A realtime run counts only if the plant's timer kept this share of real time.
 MIN_REAL_TIME_FACTOR = 0.95
 #: Node processes whose CPU is reported.
-_NODES = ('plant', 'observer', 'controller', 'monitor', 'injector')
+_NODES = ('plant', 'observer', 'controller', 'monitor', 'injector', 'recorder')
 
 
 def _cpu_snapshot(run):
     """CPU seconds of every node process and of this process (the collector, in-process nodes)."""
     out = {'orchestrator': sum(os.times()[:2])}
-    for name, proc in run.processes.items():
+    procs = dict(run.processes)
+    if getattr(run.recorder, 'pid', None) is not None:
+        procs['recorder'] = run.recorder
+    for name, proc in procs.items():
         pid = proc.pid
         if pid is not None:
             out[name] = floor.cpu_seconds(pid)
@@ -253,11 +269,14 @@ def _run(scenario, opts, env, probe_ns=None):
             k0 = max(1, int(scenario.n_steps) // 10)
             if run.wait(lambda: col.last_k['x'] >= k0 or col.completions) == 'ok':
                 first = (col.last_k['x'], _cpu_snapshot(run))
+        elif opts.clock_mode == 'realtime':
+            first = (0, _cpu_snapshot(run))  # the plant steps from its start, on the wall clock
         if run.wait() != 'ok':
             error = run.error
         if first is not None and error is None:
-            steps = col.samples_done() - first[0]
             last = _cpu_snapshot(run)
+            steps = (col.samples_done() if opts.clock_mode == 'lockstep'
+                     else int(scenario.n_steps)) - first[0]
             if steps > 0:
                 cpu = {name: round(1e3 * (last[name] - value) / steps, 3)
                        for name, value in first[1].items()
@@ -423,7 +442,53 @@ def _summary(rows, key, group='variant'):
     return {name: float(np.median(values)) for name, values in out.items()}
 
 
-def realtime(seconds, rates, variants, rounds, stream, floors=()):
+@contextlib.contextmanager
+def _busy_core(busy):
+    """Keep one core busy with an unrelated CPU-bound process for the block (if ``busy``)."""
+    proc = (subprocess.Popen([sys.executable, '-c', floor.BUSY_LOOP]) if busy else None)
+    try:
+        yield
+    finally:
+        if proc is not None:
+            proc.kill()
+            proc.wait()
+
+
+#: Topics whose every step a realtime recording must hold.
+RECORDED_STEPS = (Topics.SIM_STATE, Topics.ENCODERS, Topics.TORQUE_COMMAND)
+
+
+def _bag_steps(path, namespace, n_steps):
+    """
+    Distinct sample stamps per topic of :data:`RECORDED_STEPS` in the bag at ``path``.
+
+    Returns ``{'steps': n_steps, topic: count...}``; a bag that does not open
+    gives ``{'steps': n_steps, 'error': message}``.
+    """
+    out = {'steps': n_steps}
+    names = {full_topic(topic, namespace): topic for topic in RECORDED_STEPS}
+    stamps = {topic: set() for topic in RECORDED_STEPS}
+    try:
+        with open_bag(path) as bag:
+            for msg in bag.messages(list(names)):
+                stamps[names[msg.topic]].add(decode_stamp(msg.data))
+    except BagError as exc:
+        out['open_error'] = str(exc)
+        return out
+    out.update({topic: len(values) for topic, values in stamps.items()})
+    return out
+
+
+def _recording_text(rec):
+    if not rec:
+        return ''
+    if rec.get('open_error'):
+        return f"   bag: {rec['open_error']}"
+    parts = ' '.join(f'{topic} {rec.get(topic, 0)}' for topic in RECORDED_STEPS)
+    return f"   bag of {rec['steps']} steps: {parts}"
+
+
+def realtime(seconds, rates, variants, rounds, stream, floors=(), workdir=None, probe=False):
     """
     Realtime miss share, achieved rate, latency and timer jitter per rate; returns rows.
 
@@ -432,45 +497,65 @@ def realtime(seconds, rates, variants, rounds, stream, floors=()):
     ``missed_percent`` is its share of late or missing commands.
     """
     rows = []
+    workdir = workdir or tempfile.mkdtemp(prefix='bench-graph-rt-')
     for rate in rates:
         dt = 1.0 / rate
         for rnd in range(rounds):
-            for i, (label, env, python) in enumerate(variants):
+            for i, (label, env, python, extra) in enumerate(variants):
                 sc = _scenario(seconds, dt)
                 ns = f'bench_rt_{rate}_{rnd}_{i}'
+                record = (os.path.join(workdir, f'{ns}.mcap') if extra.get('record') else None)
                 opts = RunOptions(mode='processes', clock_mode='realtime', namespace=ns,
-                                  collect=False, output=None, python=python)
+                                  collect=False, output=None, python=python, record=record)
                 load = os.getloadavg()[0]
-                facts, status, probe, error, _ = _run(sc, opts, env,
-                                                      normalize_namespace(opts.namespace))
+                with _busy_core(extra.get('busy')):
+                    facts, status, probe_node, error, cpu = _run(
+                        sc, opts, env, normalize_namespace(opts.namespace) if probe else None)
                 missed = facts.get('commands_missed')
                 ontime = facts.get('commands_on_time')
                 total = (missed or 0) + (ontime or 0)
                 share = 100.0 * missed / total if total else float('nan')
-                lat = probe.latencies(dt) if probe is not None else np.array([])
-                jit = probe.jitter(dt) if probe is not None else np.array([])
+                # latency as the plant sees it (its LatencyMeter on /diagnostics), like the
+                # floor's; the probe, when asked for, adds its own view and the timer jitter
+                samples = _float(status, 'latency_samples')
                 row = {'rate_hz': rate, 'variant': label, 'round': rnd, 'steps': total,
                        'missed': missed, 'missed_percent': share,
                        'real_time_factor': _float(status, 'sim_seconds_per_wall_second'),
-                       'latency_samples': int(lat.size), 'load_before': round(load, 2),
-                       'late_percent': probe.late_percent(dt) if probe is not None
-                       else float('nan'), 'error': error}
-                if lat.size:
-                    row['latency_p50_ms'] = float(np.percentile(lat, 50) * 1e3)
-                    row['latency_p99_ms'] = float(np.percentile(lat, 99) * 1e3)
-                if jit.size:
-                    row['period_jitter_p50_ms'] = float(np.percentile(np.abs(jit), 50) * 1e3)
-                    row['period_jitter_p99_ms'] = float(np.percentile(np.abs(jit), 99) * 1e3)
+                       'latency_samples': samples, 'load_before': round(load, 2),
+                       'late_percent': 100.0 * _float(status, 'latency_late') / samples
+                       if samples > 0 else float('nan'),
+                       'latency_p50_ms': _float(status, 'latency_p50_ms'),
+                       'latency_p99_ms': _float(status, 'latency_p99_ms'),
+                       'latency_max_ms': _float(status, 'latency_max_ms'), 'error': error}
+                if probe_node is not None:
+                    lat = probe_node.latencies(dt)
+                    jit = probe_node.jitter(dt)
+                    row['probe_late_percent'] = probe_node.late_percent(dt)
+                    if lat.size:
+                        row['probe_latency_p50_ms'] = float(np.percentile(lat, 50) * 1e3)
+                        row['probe_latency_p99_ms'] = float(np.percentile(lat, 99) * 1e3)
+                    if jit.size:
+                        row['period_jitter_p50_ms'] = float(np.percentile(np.abs(jit), 50) * 1e3)
+                        row['period_jitter_p99_ms'] = float(np.percentile(np.abs(jit), 99) * 1e3)
+                row['cpu_ms_per_step'] = cpu
+                if record:
+                    row['recording'] = _bag_steps(record, opts.namespace, int(sc.n_steps))
+                    row['recording']['error'] = (facts.get('recording') or {}).get('error')
                 rows.append(row)
                 nan = float('nan')
+                jitter = ''
+                if 'period_jitter_p99_ms' in row:
+                    jitter = (f"   probe: late {row['probe_late_percent']:.2f} %, latency p99 "
+                              f"{row.get('probe_latency_p99_ms', nan):.3f} ms, period jitter "
+                              f"p50 {row['period_jitter_p50_ms']:.3f} p99 "
+                              f"{row['period_jitter_p99_ms']:.3f} ms")
                 stream.write(
                     f'  {label:<18} {rate:5d} Hz   missed {share:6.2f} % of {total:6d} steps   '
                     f"late {row['late_percent']:6.2f} %   "
                     f"plant {row['real_time_factor']:.3f} x real time   latency p50 "
-                    f"{row.get('latency_p50_ms', nan):6.3f} p99 "
-                    f"{row.get('latency_p99_ms', nan):7.3f} ms   period jitter p50 "
-                    f"{row.get('period_jitter_p50_ms', nan):6.3f} p99 "
-                    f"{row.get('period_jitter_p99_ms', nan):6.3f} ms   load {load:.1f}"
+                    f"{row['latency_p50_ms']:6.3f} p99 {row['latency_p99_ms']:7.3f} ms"
+                    f'{jitter}   load {load:.1f}'
+                    + _cpu_text(cpu) + _recording_text(row.get('recording'))
                     + (f'   ERROR {error}' if error else '') + '\n')
                 stream.flush()
             for label, chain, busy in floors:
@@ -726,6 +811,56 @@ def floor_table(result, stream):
     return table
 
 
+def _first_detection(t, flag):
+    """Time of the first 2 -> 3 switch of the flag [s], or None."""
+    return next((sw['t'] for sw in flag_switches(t, flag) if sw['from'] == 2 and sw['to'] == 3),
+                None)
+
+
+def experiment_c(rates, stream):
+    """
+    Experiment C in realtime at each rate against the offline loop at the same ``dt``.
+
+    The graph runs as ``flexarm-run actuator_fault --realtime -p dt=...`` does
+    (collector on); the figure is its first 2 -> 3 switch minus the offline
+    run's, with the plant's missed-command share.
+    """
+    rows = []
+    for rate in rates:
+        dt = 1.0 / rate
+        sc = apply_overrides(load_scenario('actuator_fault'), [f'dt={dt}'])
+        offline = Simulation.from_scenario(sc).run()
+        t_off = _first_detection(offline['t'], offline['flag'])
+        opts = RunOptions(mode='processes', clock_mode='realtime', namespace=f'bench_c_{rate}',
+                          output=None)
+        load = os.getloadavg()[0]
+        with _environ({}):
+            result = run_graph(sc, opts)
+        series = result.series or {}
+        t_graph = (_first_detection(series['t'], series['flag'])
+                   if series and len(series.get('t', ())) else None)
+        missed = _float(result.plant_status, 'commands_missed')
+        ontime = _float(result.plant_status, 'commands_on_time')
+        share = 100.0 * missed / (missed + ontime) if missed + ontime > 0 else float('nan')
+        row = {'rate_hz': rate, 'status': result.status, 'error': result.error,
+               'offline_detection_s': t_off, 'graph_detection_s': t_graph,
+               'missed_percent': share, 'load_before': round(load, 2),
+               'switches': flag_switches(series['t'], series['flag']) if series else []}
+        row['difference_s'] = (t_graph - t_off if t_graph is not None and t_off is not None
+                               else None)
+        rows.append(row)
+        diff = '-' if row['difference_s'] is None else f"{row['difference_s']:+.3f} s"
+        stream.write(
+            f'  {rate:5d} Hz   2 -> 3 offline {t_off if t_off is not None else "-"} s   graph '
+            f'{t_graph if t_graph is not None else "-"} s   difference {diff}   missed '
+            f'{share:6.2f} %   status {result.status}   load {load:.1f}'
+            + (f'   ERROR {result.error}' if result.error else '') + '\n')
+        stream.write('           switches: ' + ', '.join(
+            f"{sw['from']}->{sw['to']} at {sw['t']:.3f} s" for sw in row['switches']) + '\n')
+        stream.flush()
+    return rows
+
+
 def main(argv=None):
     """Run the benchmark and print the figures."""
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
@@ -762,6 +897,21 @@ def main(argv=None):
     parser.add_argument('--floor-busy-core', action='store_true',
                         help='also run the floor chains with one core kept busy by another '
                              'process')
+    parser.add_argument('--probe', action='store_true',
+                        help='realtime also with a latency probe in this process (receive '
+                             'times of encoders and torque_command: timer jitter); it takes '
+                             'CPU from the graph, so the figures compared with the floor are '
+                             "the plant's own")
+    parser.add_argument('--recording', action='store_true',
+                        help='realtime also with the recorder on (the bag is checked for every '
+                             'step of sim/state, encoders and torque_command)')
+    parser.add_argument('--busy-core', action='store_true',
+                        help='realtime also with one core kept busy by another process')
+    parser.add_argument('--experiment-c', type=int, nargs='*', metavar='RATE',
+                        help='run experiment C (actuator_fault, 16 s) in realtime at these '
+                             'sensor rates [Hz] as flexarm-run does, and compare its 2 -> 3 '
+                             'switch with the offline run at the same dt (default rates: '
+                             '--rates)')
     parser.add_argument('--json', metavar='FILE', help='also write the figures as JSON')
     args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     for name in args.node_executors:
@@ -801,11 +951,20 @@ def main(argv=None):
                 f'{k} {v:.3f} x' for k, v in result['lockstep_median'].items()) + '\n')
     if not args.skip_realtime:
         out.write(f'realtime ({args.realtime_seconds:g} s per rate, separate processes, '
-                  f'collector off, latency = torque_command(k) - encoders(k) receive, '
-                  f'jitter = encoders inter-arrival - dt):\n')
-        variants = ([('baseline nodes', {}, baseline)] if baseline else []) + [
-            (f'nodes on {name}', {EXECUTOR_ENV: name}, None) for name in args.node_executors]
-        rows = realtime(args.realtime_seconds, args.rates, variants, args.rounds, out, floors)
+                  f"collector off, latency = the plant's receive time of the command "
+                  f'answering y_k - its send time of y_k, late = latency > dt, missed = no '
+                  f'command when the step was due):\n')
+        variants = ([('baseline nodes', {}, baseline, {})] if baseline else []) + [
+            (f'nodes on {name}', {EXECUTOR_ENV: name}, None, {})
+            for name in args.node_executors]
+        name = 'events' if 'events' in args.node_executors else args.node_executors[-1]
+        if args.recording:
+            variants.append((f'{name}, recording', {EXECUTOR_ENV: name}, None,
+                             {'record': True}))
+        if args.busy_core:
+            variants.append((f'{name}, busy core', {EXECUTOR_ENV: name}, None, {'busy': True}))
+        rows = realtime(args.realtime_seconds, args.rates, variants, args.rounds, out, floors,
+                        workdir, args.probe)
         result['realtime'] = rows
         for label in [v[0] for v in variants] + [f[0] for f in floors]:
             # a plant whose timer falls behind sees few late commands: it must keep real time
@@ -816,6 +975,10 @@ def main(argv=None):
             result[f'highest_rate_under_1_percent_missed ({label})'] = best
             out.write(f'highest rate with < 1 % missed commands and the plant at >= '
                       f"{MIN_REAL_TIME_FACTOR} x real time ({label}): {best or 'none'} Hz\n")
+    if args.experiment_c is not None:
+        out.write('experiment C (actuator_fault) in realtime, separate processes, collector on '
+                  '(as flexarm-run), against the offline run at the same dt:\n')
+        result['experiment_c'] = experiment_c(args.experiment_c or args.rates, out)
     if floors:
         result['floor_comparison'] = floor_table(result, out)
     result['load_average_end'] = os.getloadavg()

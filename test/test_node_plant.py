@@ -177,6 +177,32 @@ def test_lockstep_steps_once_per_command(ros, ns, cleanup):
     assert plant.timeouts == 0
 
 
+def test_plant_measures_the_latency_of_each_answer(ros, ns, cleanup):
+    # a driver answering y_k with the command stamped t_{k+1}, as the controller does
+    rec = _recorder(ros, ns)
+    plant = _plant(ros, ns, initial_state=X0, step_timeout=30.0, duration=0.05)
+    wait_for(lambda: plant.started, 5.0, 'the plant to start')
+    rec.command_publisher.publish(joint_state(stamp_from_ns(0), JOINTS, effort=(0.0, 0.0)))
+    answered = []
+    for k in range(10):
+        wait_for(lambda: rec.count('enc') > k, 5.0, f'sample {k}')
+        if k % 2:
+            time.sleep(0.003)  # the odd answers come more than 3 ms late
+        before = plant.latency.samples
+        rec.command_publisher.publish(
+            joint_state(stamp_from_ns(stamp_ns(k + 1, 1e-3)), JOINTS, effort=(0.1, 0.0)))
+        wait_for(lambda: plant.latency.samples > before, 5.0, f'the answer to {k}')
+        answered.append(plant.latency.samples)
+    assert answered == list(range(1, 11))
+    meter = plant.latency
+    assert meter.late >= 5  # the five slow answers at least (dt = 1 ms)
+    assert meter.max_latency >= 0.003
+    assert 0.0 < meter.percentile(50) <= meter.percentile(99) <= meter.max_latency
+    values = plant._status_values()
+    assert values['latency_samples'] == 10 and values['latency_late'] == meter.late
+    assert values['latency_p99_ms'] == pytest.approx(1e3 * meter.percentile(99))
+
+
 BAD_COMMANDS = {
     'nan': (JOINTS, [math.nan, 0.0]),
     'inf': (JOINTS, [0.0, math.inf]),

@@ -7,7 +7,7 @@ import pytest
 
 from flexarm_ros.core.pairing import ACCEPT, HOLD, RESTART, StampBuffer, StreamGuard
 from flexarm_ros.core.perturbations import Fault, fault_table
-from flexarm_ros.core.stepping import carry_stuck_torques, CommandGate
+from flexarm_ros.core.stepping import carry_stuck_torques, CommandGate, LatencyMeter
 
 DT = 1e-3
 MS = 1_000_000
@@ -75,6 +75,46 @@ def test_stuck_torque_carried_to_the_same_fault_only():
     carry_stuck_torques(old, new)
     assert new[0, 5] == 0.7  # same fault, new end
     assert np.isnan(new[1, 5])  # another start: a new fault
+
+
+def test_latency_meter_files_the_first_answer_of_each_sample():
+    dt = 1e-3
+    meter = LatencyMeter(dt)
+    rng = np.random.default_rng(3)
+    lat = rng.exponential(4e-4, 5000)
+    for k, value in enumerate(lat):
+        meter.sent(k, 10.0 + k * dt)
+        ns = round((k + 1) * dt * 1e9)
+        assert meter.answered(ns, 10.0 + k * dt + value) == pytest.approx(value, abs=1e-12)
+        assert meter.answered(ns, 11.0 + k * dt) is None  # a second copy is not counted
+    assert meter.samples == 5000
+    assert meter.late == int(np.sum(lat > dt))
+    for q in (50, 99):
+        # the upper edge of the 10 us bin that holds the exact percentile
+        exact = np.percentile(lat, q, method='inverted_cdf')
+        assert exact <= meter.percentile(q) <= exact + 1e-5 + 1e-12
+    summary = meter.summary()
+    assert summary['latency_samples'] == 5000
+    assert summary['latency_max_ms'] == pytest.approx(1e3 * lat.max())
+    assert summary['latency_p99_ms'] == pytest.approx(1e3 * meter.percentile(99))
+
+
+def test_latency_meter_overflow_unknown_samples_and_bad_input():
+    meter = LatencyMeter(1e-3, max_s=0.01)
+    assert math.isnan(meter.percentile(50))
+    assert meter.answered(5_000_000, 1.0) is None  # sample 4 was never sent
+    meter.sent(0, 0.0)
+    meter.answered(1_000_000, 0.3)  # beyond max_s: the overflow bin, the exact max kept
+    assert meter.percentile(99) == pytest.approx(0.3)
+    for k in range(1, 5000):
+        meter.sent(k, float(k))
+    assert meter.answered(2_000_000, 2.0) is None  # sample 1 fell out of the window
+    with pytest.raises(ValueError):
+        meter.percentile(101)
+    with pytest.raises(ValueError):
+        LatencyMeter(0.0)
+    with pytest.raises(ValueError):
+        LatencyMeter(1e-3, bin_s=0.2, max_s=0.1)
 
 
 def test_stamp_buffer_pairs_by_stamp_and_bounds_its_size():

@@ -104,7 +104,10 @@ def plant_status(clock_mode, k, dt, counters, throughput):
         The command counters of :class:`~flexarm_ros.core.stepping.CommandGate`
         (``step_timeouts``, ``rejected_commands``, ``stale_commands``,
         ``future_commands``, ``commands_on_time``, ``commands_missed``,
-        ``command_timeout_active``); missing ones are 0.
+        ``command_timeout_active``); missing ones are 0. The sensor-to-command
+        latency figures of :class:`~flexarm_ros.core.stepping.LatencyMeter`
+        (``latency_samples``, ``latency_late``, ``latency_p50_ms``,
+        ``latency_p99_ms``, ``latency_max_ms``) are passed on where present.
     throughput : float
         Simulated seconds per wall second.
 
@@ -114,6 +117,10 @@ def plant_status(clock_mode, k, dt, counters, throughput):
                 'commands_on_time', 'commands_missed', 'overruns'):
         values[key] = counters.get(key, 0)
     values['command_timeout_active'] = bool(counters.get('command_timeout_active', False))
+    for key in ('latency_samples', 'latency_late', 'latency_p50_ms', 'latency_p99_ms',
+                'latency_max_ms'):
+        if key in counters:
+            values[key] = counters[key]
     values['sim_seconds_per_wall_second'] = throughput
     return values
 

@@ -11,6 +11,11 @@ stamped more than ``max_ahead`` samples after it is *future* and refused, so
 that a stray message with a wild stamp cannot latch a torque. Both are
 counted, never applied.
 
+:class:`LatencyMeter` measures the sensor-to-command latency the plant sees:
+the receive time of the command stamped ``t_{k+1}`` (the first computed from
+``y_k``) minus the send time of ``y_k``. A latency over ``dt`` is a command
+that missed its step in realtime.
+
 :func:`carry_stuck_torques` keeps the torque a ``stuck`` fault recorded when
 the plant's event list is replaced by one that still holds that fault.
 
@@ -19,9 +24,11 @@ node steps only once :meth:`CommandGate.ready` holds (or after its step
 timeout, with :meth:`CommandGate.take` on a missing command).
 """
 
+import math
+
 import numpy as np
 
-__all__ = ['CommandGate', 'carry_stuck_torques']
+__all__ = ['CommandGate', 'LatencyMeter', 'carry_stuck_torques']
 
 #: Counters of :class:`CommandGate`, in the order of the plant's diagnostics.
 COUNTERS = ('commands_on_time', 'commands_missed', 'stale_commands', 'future_commands',
@@ -146,6 +153,109 @@ class CommandGate:
             self.timed_out = True
             return np.zeros(2), False
         return self.held, False
+
+
+class LatencyMeter:
+    """
+    Sensor-to-command latency per sample, in a histogram (constant cost per sample).
+
+    :meth:`sent` notes the wall time at which the sensors of sample ``k``
+    went out; :meth:`answered` takes the first command stamped ``t_{k+1}``
+    and files its receive time minus that. Later copies of the same answer,
+    and answers to samples no longer remembered (more than ``window``
+    samples back), are not counted.
+
+    Parameters
+    ----------
+    dt : float
+        Step [s]; stamps are integer nanoseconds ``round(k dt 1e9)``.
+    bin_s : float
+        Histogram resolution [s]: percentiles are upper bin edges.
+    max_s : float
+        Latencies from this long on fall in one overflow bin (the largest
+        one seen is kept apart).
+    window : int
+        Samples whose send time is remembered.
+
+    Attributes
+    ----------
+    samples : int
+        Latencies filed.
+    late : int
+        Of those, longer than ``dt``.
+    max_latency : float
+        Largest latency filed [s] (0 before any).
+
+    """
+
+    def __init__(self, dt, bin_s=1e-5, max_s=0.1, window=4096):
+        if not dt > 0.0:
+            raise ValueError(f'dt: must be > 0, got {dt!r}')
+        if not (bin_s > 0.0 and max_s > bin_s):
+            raise ValueError(f'bin_s, max_s: need 0 < bin_s < max_s, got {bin_s!r}, {max_s!r}')
+        self.dt = float(dt)
+        self.bin_s = float(bin_s)
+        self._nbins = int(math.ceil(max_s / bin_s))
+        self._counts = np.zeros(self._nbins + 1, dtype=np.int64)
+        self._window = max(1, int(window))
+        self._sent = {}
+        self.samples = 0
+        self.late = 0
+        self.max_latency = 0.0
+
+    def sent(self, k, wall):
+        """Note that the sensors of sample ``k`` went out at ``wall`` [s]."""
+        sent = self._sent
+        sent[k] = wall
+        if len(sent) > self._window:
+            del sent[next(iter(sent))]
+
+    def answered(self, ns, wall):
+        """
+        File the command stamped ``ns`` [ns], received at ``wall`` [s].
+
+        Returns the latency [s] it filed, or None (not the first answer to a
+        remembered sample).
+        """
+        k = int(round(ns * 1e-9 / self.dt)) - 1
+        start = self._sent.pop(k, None)
+        if start is None:
+            return None
+        latency = max(0.0, wall - start)
+        i = int(latency / self.bin_s)
+        self._counts[i if i < self._nbins else self._nbins] += 1
+        self.samples += 1
+        if latency > self.dt:
+            self.late += 1
+        if latency > self.max_latency:
+            self.max_latency = latency
+        return latency
+
+    def percentile(self, q, cumulative=None):
+        """
+        Return the ``q``-th percentile of the latencies filed [s] (NaN before any).
+
+        The upper edge of the bin holding it; in the overflow bin, the
+        largest latency seen. ``cumulative`` may pass the running sums of
+        the bins, computed once for several percentiles.
+        """
+        if not 0.0 <= q <= 100.0:
+            raise ValueError(f'q: expected 0..100, got {q!r}')
+        if self.samples == 0:
+            return float('nan')
+        cum = cumulative if cumulative is not None else np.cumsum(self._counts)
+        i = int(np.searchsorted(cum, max(1, int(math.ceil(q / 100.0 * self.samples)))))
+        if i >= self._nbins:
+            return self.max_latency
+        return min((i + 1) * self.bin_s, self.max_latency)
+
+    def summary(self):
+        """Return the figures for the plant's diagnostics (``latency_*``, ms)."""
+        cum = np.cumsum(self._counts) if self.samples else None
+        return {'latency_samples': self.samples, 'latency_late': self.late,
+                'latency_p50_ms': 1e3 * self.percentile(50, cum),
+                'latency_p99_ms': 1e3 * self.percentile(99, cum),
+                'latency_max_ms': 1e3 * self.max_latency}
 
 
 def carry_stuck_torques(old_rows, new_rows):

@@ -68,7 +68,7 @@ from flexarm_ros.core.integrators import INTEGRATORS
 from flexarm_ros.core.plant import Plant
 from flexarm_ros.core.scenario import MAX_DURATION
 from flexarm_ros.core.sensors import PROFILES, SensorModel
-from flexarm_ros.core.stepping import carry_stuck_torques, CommandGate
+from flexarm_ros.core.stepping import carry_stuck_torques, CommandGate, LatencyMeter
 from flexarm_ros.nodes.common import (
     check_model, dt_spec, FlexarmNode, model_specs, ParamSpec, parse_events, run, steady_clock)
 from flexarm_ros.nodes.injector import normalize_events
@@ -214,6 +214,7 @@ class PlantNode(FlexarmNode):
         gate = CommandGate(values['dt'], values['max_command_ahead'],
                            values['sensors.command_timeout'])
         gate.advance_to(self.plant.k)
+        self.latency = LatencyMeter(values['dt'])
         return gate
 
     @property
@@ -495,6 +496,7 @@ class PlantNode(FlexarmNode):
         self.tip_stamped_publisher.publish(self._tip_layout.encode(ns, y[2:3]))
         self._awaiting = True
         self._sent_wall = time.monotonic()
+        self.latency.sent(k, self._sent_wall)
         self.gate.advance_to(k)
         x = self.plant.x
         self.state_publisher.publish(self._state_layout.encode(ns, x))
@@ -556,6 +558,7 @@ class PlantNode(FlexarmNode):
             self.log_throttled('warning', f'torque command rejected ({exc}); holding the last '
                                f'valid command', _WARN_THROTTLE)
             return
+        self.latency.answered(ns, time.monotonic())
         verdict = self.gate.offer(ns, u)
         if verdict == 'future':
             self.log_throttled('warning', f'torque command stamped {ns * 1e-9:.6g} s refused: '
@@ -614,6 +617,7 @@ class PlantNode(FlexarmNode):
                       rejected_commands=self.rejected, overruns=self.overruns,
                       command_timeout_active=self.gate.timed_out)
         counts['commands_missed'] = self.missed
+        counts.update(self.latency.summary())
         return plant_status(self.param_values['clock_mode'], self.plant.k, self.plant.dt,
                             counts, self.throughput)
 
