@@ -14,7 +14,8 @@ from ros_helpers import wait_for
 from sensor_msgs.msg import JointState
 
 from flexarm_ros.nodes.common import (
-    DDS_PROFILE_ENV, DDS_PROFILE_XML, DEFAULT_NODE_EXECUTOR, EXECUTOR_ENV, joint_state,
+    DDS_PROFILE_ENV, DDS_PROFILE_XML, DEFAULT_NODE_EXECUTOR, EXECUTOR_ENV, FlexarmNode,
+    joint_state,
     joint_values, JOINTS, JointStateMessage, make_node_executor, node_executor_name,
     NODE_EXECUTORS, ns_from_stamp, run, stamp_from_ns, use_dds_profile)
 
@@ -85,6 +86,21 @@ def test_make_node_executor_falls_back_for_coroutine_callbacks(ros):
                     executor.shutdown(timeout_sec=1.0)
         finally:
             node.destroy_node()
+
+
+def test_log_throttled_one_site_many_severities(ros):
+    # the observer logs a step failure as an error and a lost sample as a warning through
+    # the same helper: rclpy refuses a call site whose severity changes (it killed the
+    # observer in an overloaded realtime run)
+    node = FlexarmNode('throttle_node', 'test', context=ros.context)
+    try:
+        logged = [node.log_throttled(level, f'{level} message', period=0.0)
+                  for level in ('warning', 'error', 'info', 'warning', 'error', 'debug')]
+        assert logged == [True] * 6
+        throttled = [node.log_throttled('error', f'message {i}', period=60.0) for i in range(3)]
+        assert throttled == [True, False, False]  # one call site: once per period
+    finally:
+        node.destroy_node()
 
 
 @pytest.mark.slow

@@ -651,7 +651,19 @@ class FlexarmNode(Node):
         if last is not None and now - last < period:
             return False
         self._throttle[key] = now
-        getattr(self.get_logger(), level)(message)
+        # one call site per severity: rclpy files a logging call site with its
+        # severity and raises when the same site logs at another one later
+        logger = self.get_logger()
+        if level == 'error':
+            logger.error(message)
+        elif level in ('warning', 'warn'):
+            logger.warning(message)
+        elif level == 'info':
+            logger.info(message)
+        elif level == 'fatal':
+            logger.fatal(message)
+        else:
+            logger.debug(message)
         return True
 
     def declare_specs(self, specs):
