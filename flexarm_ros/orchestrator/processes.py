@@ -1,0 +1,230 @@
+"""
+Process supervision: node processes, their output, their stop.
+
+A :class:`NodeProcess` is one node as a child process in its own session,
+its output read by a thread, kept (the last lines, for error reports) and
+forwarded prefixed with ``[name]``. On Linux the child gets SIGTERM when the
+orchestrator dies (``prctl(PR_SET_PDEATHSIG)`` through ctypes), then its
+niceness. :func:`stop_processes` stops a group: SIGINT, wait; SIGTERM, wait;
+then SIGKILL.
+"""
+
+import collections
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+from flexarm_ros.orchestrator.graph import OrchestratorError
+
+__all__ = ['NodeProcess', 'describe_exit', 'stop_processes']
+
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent():
+    """In the child: get SIGTERM when the orchestrator dies (Linux); no-op elsewhere."""
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def _child_setup(niceness):
+    """Return the ``preexec_fn`` of a node process: parent-death signal, then niceness."""
+    def setup():
+        _die_with_parent()
+        if niceness:
+            try:
+                os.nice(niceness)
+            except OSError:
+                pass
+    return setup
+
+
+def describe_exit(code):
+    """``'exit code C'``, with the signal's name for a negative code; ``'still running'``."""
+    if code is None:
+        return 'still running'
+    if code < 0:
+        try:
+            return f'exit code {code} ({signal.Signals(-code).name})'
+        except ValueError:
+            return f'exit code {code}'
+    return f'exit code {code}'
+
+
+class NodeProcess:
+    """
+    One node as a child process, its output kept (and forwarded, prefixed).
+
+    Parameters
+    ----------
+    name : str
+        Node name (:data:`~flexarm_ros.orchestrator.graph.NODES`).
+    command : list of str
+        Its command line (:func:`~flexarm_ros.orchestrator.graph.node_command`).
+    env : dict
+    output : file-like, optional
+        Where the child's output lines go as ``[name] line``; None keeps them only.
+    tail : int
+        Output lines kept for error reports.
+    niceness : int
+        Added to the child's niceness (after the parent-death signal is set).
+
+    """
+
+    def __init__(self, name, command, env, output=None, tail=40, niceness=0):
+        self.name = name
+        self.niceness = int(niceness)
+        self.command = list(command)
+        self.env = env
+        self.output = output
+        self.lines = collections.deque(maxlen=tail)
+        self.popen = None
+        self.expected_exit = False
+        self.starts = 0
+        self._reader = None
+
+    def start(self):
+        """Start (or restart) the process; returns self."""
+        if self.running:
+            raise OrchestratorError(f'{self.name}: already running (pid {self.popen.pid})')
+        self.expected_exit = False
+        kwargs = {}
+        if sys.platform.startswith('linux'):
+            kwargs['preexec_fn'] = _child_setup(self.niceness)
+        self.popen = subprocess.Popen(
+            self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, start_new_session=True, **kwargs)
+        self.starts += 1
+        self._reader = threading.Thread(target=self._read, args=(self.popen.stdout,),
+                                        name=f'{self.name}-output', daemon=True)
+        self._reader.start()
+        return self
+
+    def _read(self, stream):
+        for raw in iter(stream.readline, b''):
+            line = raw.decode('utf-8', 'replace').rstrip('\n')
+            self.lines.append(line)
+            out = self.output
+            if out is not None:
+                try:
+                    out.write(f'[{self.name}] {line}\n')
+                    out.flush()
+                except (OSError, ValueError):
+                    pass
+        stream.close()
+
+    @property
+    def pid(self):
+        """Process id, or None before the start."""
+        return self.popen.pid if self.popen is not None else None
+
+    @property
+    def running(self):
+        """Whether the process was started and has not exited."""
+        return self.popen is not None and self.popen.poll() is None
+
+    @property
+    def returncode(self):
+        """Exit code (negative: killed by that signal), None while running."""
+        return self.popen.poll() if self.popen is not None else None
+
+    @property
+    def died(self):
+        """Whether the process exited without being asked to."""
+        return (self.popen is not None and not self.expected_exit
+                and self.popen.poll() is not None)
+
+    def send(self, sig, expected=True):
+        """Send ``sig``; ``expected`` marks the exit that follows as asked for."""
+        if expected:
+            self.expected_exit = True
+        if self.running:
+            try:
+                self.popen.send_signal(sig)
+            except ProcessLookupError:
+                pass
+
+    def kill(self, sig=signal.SIGKILL, wait=5.0):
+        """Kill the process (as a failure would: the exit is expected) and reap it."""
+        self.send(sig)
+        if self.popen is not None:
+            try:
+                self.popen.wait(wait)
+            except subprocess.TimeoutExpired:
+                pass
+        return self.returncode
+
+    def wait(self, timeout):
+        """Wait at most ``timeout`` s for the exit; returns the exit code or None."""
+        if self.popen is None:
+            return None
+        try:
+            return self.popen.wait(max(0.0, timeout))
+        except subprocess.TimeoutExpired:
+            return None
+
+    def join_output(self, timeout=1.0):
+        """Wait for the output reader to see the end of the child's output."""
+        if self._reader is not None:
+            self._reader.join(timeout)
+
+    def reap(self, timeout=0.5):
+        """Take note of an exit (it is no death any more) and wait for its last output."""
+        self.expected_exit = True
+        self.join_output(timeout)
+
+    def tail(self, lines):
+        """Return the last ``lines`` lines of output, joined."""
+        return '\n'.join(list(self.lines)[-lines:])
+
+    def describe(self):
+        """``'<name> (pid N): exit code C'``."""
+        return f'{self.name} (pid {self.pid}): {describe_exit(self.returncode)}'
+
+
+def stop_processes(processes, timeout=5.0):
+    """
+    Stop node processes: SIGINT, wait; SIGTERM, wait; then SIGKILL.
+
+    Parameters
+    ----------
+    processes : iterable of NodeProcess
+        The processes to stop (those never started are skipped).
+    timeout : float
+        Wall time each phase waits for all the processes [s].
+
+    Returns
+    -------
+    dict
+        ``{name: exit code}``; also records which phase ended each one in
+        ``'_phase'`` of the result (``{name: 'SIGINT' | 'SIGTERM' | 'SIGKILL'
+        | 'exited'}``).
+
+    """
+    procs = [p for p in processes if p.popen is not None]
+    phase = {}
+    for proc in procs:
+        if not proc.running:
+            phase[proc.name] = 'exited'
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+        alive = [p for p in procs if p.running]
+        if not alive:
+            break
+        for proc in alive:
+            proc.send(sig)
+        deadline = time.monotonic() + (timeout if sig != signal.SIGKILL else 5.0)
+        for proc in alive:
+            if proc.wait(deadline - time.monotonic()) is not None:
+                phase[proc.name] = sig.name
+    for proc in procs:
+        proc.join_output()
+    codes = {p.name: p.returncode for p in procs}
+    codes['_phase'] = phase
+    return codes
