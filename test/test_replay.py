@@ -34,13 +34,14 @@ import yaml
 
 from flexarm_ros.bag import BagWriter, open_bag
 from flexarm_ros.bag.offline import write_sim_bag
+from flexarm_ros.contract.codec import encode_clock as clock_bytes
 from flexarm_ros.core.scenario import apply_overrides, load_scenario
 from flexarm_ros.core.simulator import Simulation
 from flexarm_ros.nodes.common import (
     COMMAND_QOS, EVENTS_QOS, joint_state, JOINTS, ns_from_stamp, scenario_parameters,
     SENSOR_QOS, stamp_from_ns)
 from flexarm_ros.replay import (
-    clock_bytes, fallback_qos, format_result, lateness_summary, MIN_RELIABLE_DEPTH,
+    fallback_qos, format_result, lateness_summary, MIN_RELIABLE_DEPTH,
     parse_namespace, publisher_qos, recorded_namespace, remap_topic, REPLAY_CLOCK_QOS, Replayer,
     ReplayError, resolve_topics)
 
