@@ -1,9 +1,14 @@
 """
 The observer's small linear algebra (``flexarm_ros.core.linalg``) against numpy.
 
-The matrices are 8x8: random, ill-conditioned (condition numbers up to 1e10),
-Gram matrices scaled like the observer's J^T J (entries up to 1e8), the
-observer's own J^T J at random states, and exactly singular cases.
+The Cholesky kernels are checked through :func:`~flexarm_ros.core.linalg.cholesky_solve`
+and :func:`~flexarm_ros.core.linalg.is_positive_definite`, the smallest eigenvalue
+through the observer's own kernel (``_min_eig_sym8_inplace``, which reads the lower
+triangle, as ``numpy.linalg.eigvalsh`` does).
+
+The matrices are 8x8: symmetric positive definite ones (condition numbers up
+to 1e8), Gram matrices scaled like the observer's J^T J (entries up to 1e8),
+the observer's own J^T J at random states, indefinite and exactly singular cases.
 """
 
 import math
@@ -25,10 +30,6 @@ def random_orthogonal(rng, n=N):
     return q * np.sign(np.diag(r))
 
 
-def with_singular_values(rng, sv):
-    return random_orthogonal(rng) @ np.diag(sv) @ random_orthogonal(rng).T
-
-
 def observer_jacobian(seed):
     """J_Phi (open-loop field) at a random state, as the observer builds it."""
     rng = np.random.default_rng(seed)
@@ -37,24 +38,6 @@ def observer_jacobian(seed):
     jac, _ = phi_jacobian(x, rng.normal(size=2), np.zeros(4), 0, np.array([3.0, 1.0]),
                           np.array([1.5, 1.0]), P)
     return jac
-
-
-def square_matrices():
-    rng = np.random.default_rng(11)
-    mats = {
-        'normal0': rng.normal(size=(N, N)),
-        'normal1': rng.normal(size=(N, N)),
-        'uniform': rng.uniform(-1.0, 1.0, (N, N)),
-        'cond1e6': with_singular_values(rng, np.logspace(0, -6, N)),
-        'cond1e10': with_singular_values(rng, np.logspace(2, -8, N)),
-        'hilbert': 1.0 / (np.arange(N)[:, None] + np.arange(N)[None, :] + 1.0),
-        'rows_1e4': np.diag(np.logspace(0, 4, N)) @ rng.normal(size=(N, N)),
-        'permutation': np.eye(N)[rng.permutation(N)],
-        'needs_pivot': np.array(np.eye(N)[::-1] + 1e-3 * rng.normal(size=(N, N))),
-        'observer_J0': observer_jacobian(0),
-        'observer_J1': observer_jacobian(1),
-    }
-    return mats
 
 
 def spd_matrices():
@@ -91,81 +74,12 @@ def symmetric_matrices():
     return mats
 
 
-SQUARE = square_matrices()
 SPD = spd_matrices()
 SYM = symmetric_matrices()
 
 
 def rhs(seed=21):
     return np.random.default_rng(seed).normal(size=N)
-
-
-# ----------------------------------------------------------------------------
-# gram, transpose_times
-
-@pytest.mark.parametrize('name', sorted(SQUARE))
-def test_gram(name):
-    a = SQUARE[name]
-    g = linalg.gram(a)
-    np.testing.assert_array_equal(g, g.T)
-    scale = np.max(np.abs(a)) ** 2
-    np.testing.assert_allclose(g, a.T @ a, rtol=1e-13, atol=16 * N * EPS * scale)
-
-
-@pytest.mark.parametrize('name', sorted(SQUARE))
-def test_transpose_times(name):
-    a = SQUARE[name]
-    v = rhs()
-    scale = np.max(np.abs(a)) * np.max(np.abs(v))
-    np.testing.assert_allclose(linalg.transpose_times(a, v), a.T @ v, rtol=1e-13,
-                               atol=16 * N * EPS * scale)
-
-
-# ----------------------------------------------------------------------------
-# lu_solve
-
-@pytest.mark.parametrize('name', sorted(SQUARE))
-def test_lu_solve_against_numpy(name):
-    a = SQUARE[name]
-    b = rhs()
-    a0, b0 = a.copy(), b.copy()
-    x, ok = linalg.lu_solve(a, b)
-    assert ok
-    np.testing.assert_array_equal(a, a0)
-    np.testing.assert_array_equal(b, b0)
-    # backward stable: small residual relative to |A| |x|
-    res = np.linalg.norm(a @ x - b) / (np.linalg.norm(a, 2) * np.linalg.norm(x))
-    assert res < 100 * N * EPS, res
-    # forward error within the condition number of numpy's answer
-    x_np = np.linalg.solve(a, b)
-    cond = np.linalg.cond(a)
-    err = np.linalg.norm(x - x_np) / np.linalg.norm(x_np)
-    assert err <= max(1e-14, 100 * N * EPS * cond), (err, cond)
-
-
-def test_lu_solve_exact_cases():
-    a = np.diag(np.arange(1.0, N + 1))
-    x, ok = linalg.lu_solve(a, np.ones(N))
-    assert ok
-    np.testing.assert_allclose(x, 1.0 / np.arange(1.0, N + 1), rtol=1e-15)
-    perm = SQUARE['permutation']
-    b = rhs()
-    x, ok = linalg.lu_solve(perm, b)
-    assert ok
-    np.testing.assert_array_equal(x, perm.T @ b)
-
-
-@pytest.mark.parametrize('col', [0, 3, N - 1])
-def test_lu_solve_singular_zero_column(col):
-    a = np.random.default_rng(col).normal(size=(N, N))
-    a[:, col] = 0.0
-    _, ok = linalg.lu_solve(a, rhs())
-    assert not ok
-
-
-def test_lu_solve_zero_matrix():
-    _, ok = linalg.lu_solve(np.zeros((N, N)), rhs())
-    assert not ok
 
 
 # ----------------------------------------------------------------------------
@@ -220,7 +134,7 @@ def test_cholesky_solve_not_positive_definite(name):
 def test_cholesky_singular_gram():
     j = np.random.default_rng(5).normal(size=(N, N))
     j[:, 4] = 0.0
-    jtj = linalg.gram(j)                # exact zero row and column 4
+    jtj = j.T @ j                       # exact zero row and column 4
     assert not linalg.is_positive_definite(jtj, 0.0)
     assert not linalg.cholesky_solve(jtj, rhs(), 0.0)[1]
     # the damped system (sigma I + J^T J) is fine
@@ -245,13 +159,18 @@ def test_cholesky_rejects_nan():
 
 
 # ----------------------------------------------------------------------------
-# min_eig_symmetric
+# the smallest eigenvalue
+
+def min_eig(a):
+    """Return the observer's smallest eigenvalue of the symmetric 8x8 ``a`` (lower triangle)."""
+    return linalg._min_eig_sym8_inplace(np.array(a, dtype=float), np.empty((4, N)))
+
 
 @pytest.mark.parametrize('name', sorted(SYM))
-def test_min_eig_symmetric(name):
+def test_min_eig(name):
     a = SYM[name]
     eig = np.linalg.eigvalsh(a)
-    lam = linalg.min_eig_symmetric(a)
+    lam = min_eig(a)
     big = np.max(np.abs(eig))
     # docstring: 1e-10 relative or 4 eps max|lambda|; numpy's own error is ~n eps max|lambda|
     tol = 1e-9 * abs(eig[0]) + 64 * EPS * big
@@ -259,41 +178,25 @@ def test_min_eig_symmetric(name):
 
 
 @pytest.mark.parametrize('seed', range(20))
-def test_min_eig_symmetric_random_gram(seed):
+def test_min_eig_random_gram(seed):
     rng = np.random.default_rng(100 + seed)
     j = np.diag(10.0 ** rng.uniform(-2, 4, N)) @ rng.normal(size=(N, N))
-    jtj = linalg.gram(j)
+    jtj = j.T @ j
     eig = np.linalg.eigvalsh(jtj)
     tol = 1e-9 * abs(eig[0]) + 64 * EPS * np.max(np.abs(eig))
-    np.testing.assert_allclose(linalg.min_eig_symmetric(jtj), eig[0], rtol=0, atol=tol)
-
-
-@pytest.mark.parametrize('n', [1, 2, 3, 5])
-def test_min_eig_symmetric_small_sizes(n):
-    rng = np.random.default_rng(n)
-    a = rng.normal(size=(n, n))
-    a = a + a.T
-    np.testing.assert_allclose(linalg.min_eig_symmetric(a), np.linalg.eigvalsh(a)[0],
-                               rtol=1e-9, atol=64 * EPS * np.max(np.abs(a)))
-
-
-def test_min_eig_does_not_modify_input():
-    a = SYM['indefinite'].copy()
-    a0 = a.copy()
-    linalg.min_eig_symmetric(a)
-    np.testing.assert_array_equal(a, a0)
+    np.testing.assert_allclose(min_eig(jtj), eig[0], rtol=0, atol=tol)
 
 
 @pytest.mark.xfail(strict=True, reason=(
     "limit of any Gram-based method: on the observer's J^T J (max eig ~1e10) "
-    "min_eig_symmetric's error is its documented 4 eps max|lambda| ~ 1e-5, larger than "
+    "min_eig's error is its documented 4 eps max|lambda| ~ 1e-5, larger than "
     'lambda_min itself (1e-7..1e-4); the observer therefore computes lambda_min from '
     'J^-1 (test_observer.py checks that value against the SVD)'))
 @pytest.mark.parametrize('seed', range(4))
-def test_min_eig_symmetric_relative_accuracy_on_observer_gram(seed):
+def test_min_eig_relative_accuracy_on_observer_gram(seed):
     j = observer_jacobian(seed)
-    jtj = linalg.gram(j)
+    jtj = j.T @ j
     sv = np.linalg.svd(j, compute_uv=False)
     np.testing.assert_allclose(np.linalg.eigvalsh(jtj)[0], sv[-1] ** 2, rtol=1e-5)
-    np.testing.assert_allclose(linalg.min_eig_symmetric(jtj), np.linalg.eigvalsh(jtj)[0],
+    np.testing.assert_allclose(min_eig(jtj), np.linalg.eigvalsh(jtj)[0],
                                rtol=1e-6)

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 from flexarm_ros.core import observer
-from flexarm_ros.core.linalg import gram
 from flexarm_ros.core.observer import DriftObserver, observer_rhs, observer_step, phi_jacobian
 from flexarm_ros.core.params import model_params
 from flexarm_ros.core.plant import plant_step
@@ -255,7 +254,7 @@ def step(xh, y, u, dt, field, eta, gamma=GAMMA, sigma=SIGMA, ref=REF):
 def test_observer_step_lambda_within_documented_accuracy(x, field):
     eig = lambda_np(x, field, U_HELD)
     _, lam, _ = step(x, note_outputs(x) + INNOVATION, U_HELD, 1e-3, field, 1e-3)
-    # min_eig_symmetric's docstring: 1e-10 relative or 4 eps max|lambda|
+    # the eigenvalue kernel's docstring: 1e-10 relative or 4 eps max|lambda|
     assert abs(lam - eig[0]) <= max(1e-10 * abs(eig[0]), 4 * EPS * eig[-1]), (lam, eig[0])
 
 
@@ -272,7 +271,7 @@ def test_lambda_reference_is_sound():
     for x in STATES:
         jac, _ = phi_jacobian(x, U_HELD, REF, 0, KP, KD, P)
         sv = np.linalg.svd(jac, compute_uv=False)
-        np.testing.assert_allclose(np.linalg.eigvalsh(gram(jac))[0], sv[-1] ** 2, rtol=1e-5)
+        np.testing.assert_allclose(np.linalg.eigvalsh(jac.T @ jac)[0], sv[-1] ** 2, rtol=1e-5)
 
 
 @pytest.mark.parametrize('x', STATES, ids=STATE_IDS)

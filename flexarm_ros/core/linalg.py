@@ -12,100 +12,8 @@ from ._jit import njit
 
 __all__ = [
     'cholesky_solve',
-    'gram',
     'is_positive_definite',
-    'lu_solve',
-    'min_eig_symmetric',
-    'transpose_times',
 ]
-
-
-@njit
-def gram(a):
-    """
-    ``a^T a`` for a square matrix, as a sum of row outer products skipping zeros.
-
-    The observer's J_Phi has six sparse rows; skipping their zeros makes this a
-    third of the dense cost. The result is symmetric by construction.
-    """
-    n = a.shape[0]
-    out = np.empty((n, n))
-    _gram_into(a, out)
-    return out
-
-
-@njit
-def _gram_into(a, out):
-    """:func:`gram` written into ``out`` (n, n), with the same operations in the same order."""
-    n = a.shape[0]
-    for i in range(n):
-        for j in range(i, n):
-            out[i, j] = 0.0
-    for k in range(n):
-        for i in range(n):
-            aki = a[k, i]
-            if aki == 0.0:
-                continue
-            for j in range(i, n):
-                out[i, j] += aki * a[k, j]
-    for i in range(n):
-        for j in range(i + 1, n):
-            out[j, i] = out[i, j]
-
-
-@njit
-def transpose_times(a, v):
-    """``a^T v`` for a square matrix and a vector."""
-    n = a.shape[0]
-    out = np.zeros(n)
-    for k in range(n):
-        vk = v[k]
-        for i in range(n):
-            out[i] += a[k, i] * vk
-    return out
-
-
-@njit
-def lu_solve(a, b):
-    """
-    Solve ``a x = b`` by Gaussian elimination with partial pivoting.
-
-    Returns ``(x, ok)``; ``ok`` is False when a pivot is exactly zero.
-    ``a`` and ``b`` are not modified.
-    """
-    n = a.shape[0]
-    m = a.copy()
-    x = b.copy()
-    for k in range(n):
-        piv = k
-        big = abs(m[k, k])
-        for i in range(k + 1, n):
-            if abs(m[i, k]) > big:
-                big = abs(m[i, k])
-                piv = i
-        if big == 0.0:
-            return x, False
-        if piv != k:
-            for j in range(n):
-                tmp = m[k, j]
-                m[k, j] = m[piv, j]
-                m[piv, j] = tmp
-            tmp = x[k]
-            x[k] = x[piv]
-            x[piv] = tmp
-        inv = 1.0 / m[k, k]
-        for i in range(k + 1, n):
-            f = m[i, k] * inv
-            if f != 0.0:
-                for j in range(k + 1, n):
-                    m[i, j] -= f * m[k, j]
-                x[i] -= f * x[k]
-    for k in range(n - 1, -1, -1):
-        s = x[k]
-        for j in range(k + 1, n):
-            s -= m[k, j] * x[j]
-        x[k] = s / m[k, k]
-    return x, True
 
 
 @njit(inline='always')
@@ -178,61 +86,28 @@ def cholesky_solve(a, b, shift):
 
 
 @njit
-def min_eig_symmetric(a, psd=False):
-    """
-    Smallest eigenvalue of a symmetric matrix.
-
-    Householder reduction to tridiagonal form, then bisection on the Sturm
-    sequence count. The bracket starts from the Gershgorin lower bound and the
-    smallest diagonal entry (a Rayleigh quotient, hence an upper bound); the
-    result is accurate to ``1e-10`` relative or to the rounding level
-    ``4 eps max|lambda|`` of the data, whichever is larger. With ``psd`` (the
-    matrix is known to be positive semidefinite, e.g. a Gram matrix) the
-    bracket starts at ``-4 eps max|lambda|`` instead.
-    """
-    n = a.shape[0]
-    m = a.copy()
-    work = np.empty((4, n))
-    return _min_eig_inplace(m, psd, work)
-
-
-@njit
-def _min_eig_inplace(m, psd, work):
-    """:func:`min_eig_symmetric` of ``m``, overwriting ``m``; ``work`` (>= 4, n) is scratch."""
-    _tridiagonalize(m, work[0], work[1])
-    return _tridiagonal_min_eig(m, psd, work[2], work[3])
-
-
-@njit
-def _min_eig_gram8_inplace(m, work):
-    """
-    :func:`min_eig_symmetric` with ``psd`` of an exactly symmetric 8x8 ``m``, overwriting ``m``.
-
-    The reduction works on the lower triangle only (:func:`_tridiagonalize_sym8`);
-    for an exactly symmetric matrix, such as the output of :func:`gram`, the
-    result is the same to the bit. ``work`` (>= 4, 8) is scratch.
-    """
-    _tridiagonalize_sym8(m, work[0], work[1])
-    return _tridiagonal_min_eig(m, True, work[2], work[3])
-
-
-@njit
 def _min_eig_sym8_inplace(m, work):
     """
-    :func:`min_eig_symmetric` (not assumed semidefinite) of an exactly symmetric 8x8 ``m``.
+    Smallest eigenvalue of the symmetric 8x8 ``m`` given by its lower triangle.
 
-    Overwrites ``m``; ``work`` (>= 4, 8) is scratch.
+    Householder reduction to tridiagonal form (:func:`_tridiagonalize_sym8`),
+    then bisection on the Sturm sequence count (:func:`_tridiagonal_min_eig`).
+    The bracket starts from the Gershgorin lower bound and the smallest
+    diagonal entry (a Rayleigh quotient, hence an upper bound); the result is
+    accurate to ``1e-10`` relative or to the rounding level ``4 eps
+    max|lambda|`` of the data, whichever is larger. Overwrites ``m``;
+    ``work`` (>= 4, 8) is scratch.
     """
     _tridiagonalize_sym8(m, work[0], work[1])
-    return _tridiagonal_min_eig(m, False, work[2], work[3])
+    return _tridiagonal_min_eig(m, work[2], work[3])
 
 
 @njit
-def _tridiagonal_min_eig(m, psd, d, e2):
+def _tridiagonal_min_eig(m, d, e2):
     """
     Smallest eigenvalue of the tridiagonal matrix in ``m`` (diagonal and subdiagonal).
 
-    Bisection on the Sturm count from the bracket of :func:`min_eig_symmetric`.
+    Bisection on the Sturm count from the bracket of :func:`_min_eig_sym8_inplace`.
     Each round evaluates the count at the midpoint and, speculatively, at both
     midpoints the next step may take: the three recurrences are independent,
     so they overlap in the CPU's pipeline and two bisection steps cost little
@@ -260,8 +135,6 @@ def _tridiagonal_min_eig(m, psd, d, e2):
     scale = max(abs(lo), abs(top), 1e-300)
     tol = 4.0 * np.finfo(np.float64).eps * scale
     small = np.finfo(np.float64).eps * scale
-    if psd:
-        lo = max(lo, -tol)
     while hi - lo > max(tol, 1e-10 * abs(hi)):
         mid = 0.5 * (lo + hi)
         if mid <= lo or mid >= hi:
@@ -290,59 +163,15 @@ def _tridiagonal_min_eig(m, psd, d, e2):
 
 
 @njit
-def _tridiagonalize(m, v, pvec):
-    """
-    Householder reduction of the symmetric ``m`` in place; ``v``, ``pvec`` (n,) are scratch.
-
-    On return the diagonal of ``m`` and its first sub/superdiagonal hold the
-    tridiagonal matrix; the entries below the subdiagonal are left unreduced
-    (they are not read).
-    """
-    n = m.shape[0]
-    for k in range(n - 2):
-        norm = 0.0
-        for i in range(k + 1, n):
-            norm += m[i, k] * m[i, k]
-        norm = np.sqrt(norm)
-        if norm == 0.0:
-            continue
-        alpha = -norm if m[k + 1, k] >= 0.0 else norm
-        for i in range(k + 1, n):
-            v[i] = m[i, k]
-        v[k + 1] -= alpha
-        vv = 0.0
-        for i in range(k + 1, n):
-            vv += v[i] * v[i]
-        if vv == 0.0:
-            continue
-        beta = 2.0 / vv
-        for i in range(k + 1, n):
-            s = 0.0
-            for j in range(k + 1, n):
-                s += m[i, j] * v[j]
-            pvec[i] = beta * s
-        kk = 0.0
-        for i in range(k + 1, n):
-            kk += v[i] * pvec[i]
-        kk *= 0.5 * beta
-        for i in range(k + 1, n):
-            pvec[i] -= kk * v[i]
-        for i in range(k + 1, n):
-            for j in range(k + 1, n):
-                m[i, j] -= v[i] * pvec[j] + pvec[i] * v[j]
-        m[k + 1, k] = alpha
-        m[k, k + 1] = alpha
-
-
-@njit
 def _tridiagonalize_sym8(m, v, pvec):
     """
-    :func:`_tridiagonalize` of an exactly symmetric 8x8 ``m``, on its lower triangle only.
+    Householder reduction of the symmetric 8x8 ``m`` in place, on its lower triangle only.
 
     Row ``i`` of the symmetric matrix is read as column ``i`` of the lower
-    triangle, so every operation sees the operands of the full version, in the
-    same order: the tridiagonal matrix is the same to the bit. The size is a
-    literal so that the compiler can unroll the loops.
+    triangle. On return the diagonal of ``m`` and its subdiagonal hold the
+    tridiagonal matrix; the other entries are not read any more. ``v``,
+    ``pvec`` (8,) are scratch. The size is a literal so that the compiler can
+    unroll the loops.
     """
     for k in range(6):
         norm = 0.0

@@ -344,12 +344,12 @@ def _gram_tables_into(jac, tab):
     """
     Constant-row parts of ``J_Phi^T J_Phi`` for :func:`_gram_phi_into`, into ``tab`` (3, 8, 8).
 
-    :func:`~flexarm_ros.core.linalg.gram` adds the row outer products in row
-    order, skipping the zeros of the left factor. The constant rows come in
+    ``J^T J`` is summed as the row outer products in row order, skipping the
+    zeros of the left factor. The constant rows come in
     three groups around the dense rows 2 and 5: rows 0-1, rows 3-4 and rows
     6-7, and within a group the two rows have disjoint supports (one on the
     positions, one on the rates), so at most one of them contributes to an
-    entry. ``tab[0]`` is rows 0-1's sum, started at zero as ``gram`` does;
+    entry. ``tab[0]`` is rows 0-1's sum, started at zero;
     ``tab[1]``, ``tab[2]`` hold the single contributing product of rows 3-4 and
     6-7, or zero where none contributes: adding it is exact, because a sum
     started at +0 is never -0. Only the upper triangles are written.
@@ -372,8 +372,8 @@ def _gram_phi_into(jac, tab, out):
     """
     ``J_Phi^T J_Phi`` into ``out`` from rows 2, 5 of ``jac`` and :func:`_gram_tables_into`.
 
-    The same additions as :func:`~flexarm_ros.core.linalg.gram`, in the same
-    order, so the result agrees with it to the bit.
+    The additions of the row-by-row sum of outer products that skips the
+    zeros of the left factor, in the same order.
     """
     for i in range(8):
         ai = jac[2, i]
@@ -492,8 +492,8 @@ def _observer_step_ws(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p, ws
     same ``field``, ``kp``, ``kd`` and ``p`` (a loop over steps makes them
     once); ``xn`` must not be ``xh``. The four stages share the work arrays
     and the stage combinations are fused loops; the arithmetic is that of
-    :func:`~flexarm_ros.core.integrators.make_stepper`'s RK4 on
-    :func:`observer_rhs`, so the result agrees with it to the bit.
+    the classical RK4 step ``x + (h / 6) (k1 + 2 k2 + 2 k3 + k4)`` on
+    :func:`observer_rhs`.
     """
     jac = ws[0]
     dtau = ws[1][:4]

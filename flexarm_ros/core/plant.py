@@ -13,32 +13,26 @@ import numpy as np
 
 from ._jit import njit
 from .integrators import INTEGRATORS
-from .model import _accel_terms, _mass_terms, plant_rhs
+from .model import _accel_terms, _mass_terms
 from .params import params_record
 from .perturbations import (_apply_faults_inplace, active_collisions, collision_force,
                             PerturbationSet)
 from .sensors import _saturate_inplace, _sense_into, SensorModel
 
-__all__ = ['Plant', 'PlantStepResult', 'perturbed_rhs', 'plant_step']
-
-
-@njit
-def perturbed_rhs(x, args, first):
-    """Plant field with motor torques and collisions; ``args = (u_motor, table, mask, p)``."""
-    u_motor, table, mask, p = args
-    tau, _ = collision_force(x, u_motor, table, mask, p)
-    return plant_rhs(x, tau, p), 0.0
+__all__ = ['Plant', 'PlantStepResult', 'plant_step']
 
 
 @njit(inline='always')
 def _plant_stage(x, u_motor, table, mask, p, out):
     """
-    :func:`perturbed_rhs` written into ``out`` (8,); returns the paper-mapped ``u_ext`` (2 floats).
+    Write the plant field with motor torques and collisions into ``out`` (8,).
 
-    ``mask`` None means no collision is active: the generalized force is then
-    ``G u_motor`` with the zero collision terms still added, as
-    :func:`~flexarm_ros.core.perturbations.collision_force` does, so the
-    result agrees with :func:`perturbed_rhs` to the bit.
+    Returns the paper-mapped ``u_ext`` (2 floats). The field is
+    :func:`~flexarm_ros.core.model.plant_rhs` at the generalized force of
+    :func:`~flexarm_ros.core.perturbations.collision_force`. ``mask`` None
+    means no collision is active: the force is then ``G u_motor`` with the
+    zero collision terms still added, as ``collision_force`` does, so the
+    result is the same to the bit.
     """
     if mask is None:
         ue0 = 0.0
@@ -79,8 +73,8 @@ def _plant_integrate_into(x, h, u_motor, table, mask, integrator, p, ks, xn, u_e
 
     ``u_ext`` (2,) receives the paper-mapped collision torque at the step's
     first stage; ``ks`` (5, 8) is scratch. The stage combinations are fused
-    loops with the arithmetic of
-    :func:`~flexarm_ros.core.integrators.make_stepper`'s steps.
+    loops with the arithmetic of the classical RK4 and explicit Euler steps
+    (:mod:`flexarm_ros.core.integrators`).
     """
     u_ext[0], u_ext[1] = _plant_stage(x, u_motor, table, mask, p, ks[0])
     if integrator != 0:

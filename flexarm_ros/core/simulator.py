@@ -22,7 +22,6 @@ over the limit raises :class:`MemoryLimitError` (a ``ValueError``).
 
 import math
 import os
-import sys
 import time
 
 import numpy as np
@@ -404,8 +403,3 @@ def _reference_from_config(ref):
     if kind == 'setpoint':
         return Reference.setpoint(ref.value)
     return Reference.waypoints(ref.times, ref.positions)
-
-
-def default_progress():
-    """Progress on stderr when it is a terminal, else None."""
-    return sys.stderr if sys.stderr.isatty() else None
