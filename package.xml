@@ -10,21 +10,35 @@
   <maintainer email="team@flexarm.example">flexarm team</maintainer>
   <license>Apache-2.0</license>
 
+  <!-- Every package imported by flexarm_ros, as setup.py declares it
+       (test/test_dependencies.py checks both against the imports). -->
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>builtin_interfaces</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-scipy</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <!-- mcap, lz4 and zstandard come from pip: ros/rosdistro's rosdep/python.yaml
+       (checked at 8468e88, 2026-08) has no key for them; the names follow its
+       convention for pip packages, python3-<name>-pip (python3-rosbags-pip
+       below is one), and resolve once such keys are added there or in a local
+       rosdep source. -->
+  <exec_depend>python3-mcap-pip</exec_depend>
+  <exec_depend>python3-lz4-pip</exec_depend>
+  <exec_depend>python3-zstandard-pip</exec_depend>
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-rosbags-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -19,13 +19,17 @@ ROS_WHEELS = [
     'ros-jazzy-rmw-fastrtps-cpp',
 ]
 
+# Each is imported by flexarm_ros (test/test_dependencies.py checks that, and
+# that package.xml declares the same); lz4 and zstandard read compressed MCAP
+# chunks (flexarm_ros.bag.reader).
 install_requires = [
     'numpy>=1.26,<3',
-    'scipy>=1.11,<2',
     'numba>=0.59,<1',
     'PyYAML>=6,<7',
     'matplotlib>=3.7,<4',
     'mcap>=1.1,<2',
+    'lz4>=4,<5',
+    'zstandard>=0.20,<1',
 ]
 if os.environ.get('FLEXARM_NO_ROS_WHEELS') != '1':
     install_requires += ROS_WHEELS

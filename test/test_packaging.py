@@ -22,7 +22,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PKG = 'flexarm_ros'
 EXEC_DEPENDS = [
     'rclpy', 'sensor_msgs', 'std_msgs', 'std_srvs', 'rosgraph_msgs', 'diagnostic_msgs',
-    'python3-numpy', 'python3-scipy', 'python3-yaml', 'python3-matplotlib',
+    'python3-numpy', 'python3-numba', 'python3-yaml', 'python3-matplotlib', 'python3-mcap-pip',
 ]
 TEST_DEPENDS = ['ament_flake8', 'ament_pep257', 'python3-pytest']
 CONSOLE_SCRIPTS = {'flexarm-sim': 'flexarm_ros.cli.sim:main'}
