@@ -1,11 +1,11 @@
 """
-Recording: rosbag2-compatible MCAP files without rosbag2.
+Recording: MCAP files in rosbag2's conventions, without rosbag2.
 
-:class:`BagWriter` writes ``.mcap`` files that ``ros2 bag info/play``,
-Foxglove and ``rosbags`` read; :func:`open_bag` reads those, bare ``.mcap``
-files and rosbag2 directories written by ``ros2 bag record -s mcap`` or by
-``rosbags``. ROS-dependent only through rclpy's serialization and the installed
-message packages.
+:class:`BagWriter` writes ``.mcap`` files following the conventions of
+rosbag2's MCAP storage plugin (``rosbags`` reads them, tested);
+:func:`open_bag` reads those, other bare ``.mcap`` files and rosbag2
+directories (tested with those of ``rosbags``' writer). ROS-dependent only
+through rclpy's serialization and the installed message packages.
 """
 
 from flexarm_ros.bag.cdr import cdr_size, serialize
