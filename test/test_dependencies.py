@@ -45,6 +45,8 @@ TESTING = {
     'hypothesis': ('hypothesis', 'python3-hypothesis'),
     'rosbags': ('rosbags', 'python3-rosbags-pip'),
 }
+#: Imported by the tests to read setup.py: the build backend of pyproject.toml.
+BUILD = {'setuptools'}
 #: Declared without an import: run as commands by the tests, or loaded by rclpy.
 NOT_IMPORTED = {
     'ros-jazzy-rmw-fastrtps-cpp': 'the RMW implementation rclpy loads',
@@ -156,8 +158,13 @@ def test_every_test_and_bench_import_is_declared(setup_kwargs, package_xml):
     imports = _third_party(_top_imports('test'), local)
     imports.update(_third_party(_top_imports('bench'), local))
     known = {**RUNTIME, **TESTING}
-    unknown = {name: files[:3] for name, files in imports.items() if name not in known}
+    unknown = {name: files[:3] for name, files in imports.items()
+               if name not in known and name not in BUILD}
     assert not unknown, f'imports without a row in RUNTIME or TESTING: {unknown}'
+    with open(os.path.join(REPO, 'pyproject.toml'), encoding='utf-8') as stream:
+        build = re.search(r'^requires = \[(.*)\]$', stream.read(), re.MULTILINE).group(1)
+    assert BUILD <= {_requirement_name(r.strip(' "\'')) for r in build.split(',')}, build
+    imports = {name: files for name, files in imports.items() if name not in BUILD}
     pip_ok = _installs(setup_kwargs) | _test_extra(setup_kwargs)
     keys_ok = package_xml['exec_depend'] | package_xml['test_depend']
     for name in imports:
@@ -171,6 +178,8 @@ def test_nothing_is_declared_that_nothing_imports(setup_kwargs, package_xml):
     local = _local_modules('test', 'bench')
     tests = {**_third_party(_top_imports('test'), local),
              **_third_party(_top_imports('bench'), local)}
+    for name in BUILD:
+        tests.pop(name, None)
     runtime_pip = {RUNTIME[n][0] for n in package}
     runtime_keys = {RUNTIME[n][1] for n in package}
     test_pip = {({**RUNTIME, **TESTING})[n][0] for n in tests}
@@ -206,11 +215,17 @@ def _requires_closure(dist):
     return seen
 
 
+@pytest.fixture(scope='module')
+def distributions():
+    """Return ``{module: [installed distributions]}``."""
+    return importlib.metadata.packages_distributions()
+
+
 @pytest.mark.parametrize('module', sorted({**RUNTIME, **TESTING}))
-def test_the_declared_requirement_brings_the_module(module):
+def test_the_declared_requirement_brings_the_module(module, distributions):
     """The installed distribution of each module is the declared one or among its requirements."""
     pip, _ = {**RUNTIME, **TESTING}[module]
-    providers = importlib.metadata.packages_distributions().get(module)
+    providers = distributions.get(module)
     if not providers:
         pytest.skip(f'{module} is not installed')
     closure = _requires_closure(pip)
