@@ -11,13 +11,13 @@ import math
 import numpy as np
 import pytest
 
-from flexarm_ros.core.model import point_jacobian
+from flexarm_ros.core.model import plant_rhs, point_jacobian
 from flexarm_ros.core.params import model_params
 from flexarm_ros.core.perturbations import (active_collisions, apply_faults, Collision,
                                             collision_force, collision_table, Fault,
                                             FAULT_MODES, fault_table, MAPPINGS,
                                             PerturbationSet)
-from flexarm_ros.core.plant import Plant, plant_rhs, plant_step
+from flexarm_ros.core.plant import Plant, plant_step
 from flexarm_ros.core.sensors import PROFILES, quantize, saturate, sense, SensorModel
 
 P = model_params()
