@@ -159,6 +159,7 @@ def run_parameters(scenario, clock_mode, integrator, start_timeout, node_params=
     Parameters
     ----------
     scenario : flexarm_ros.core.scenario.Scenario
+        The run.
     clock_mode, integrator : str
         The plant's stepping mode and integrator.
     start_timeout : float

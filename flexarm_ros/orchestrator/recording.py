@@ -216,6 +216,7 @@ class Recording:
         Parameters
         ----------
         collector : flexarm_ros.orchestrator.collection.Collector
+            Whose graph view is asked (:meth:`unrecorded_topics`).
         deadline : float
             ``time.monotonic()`` limit of the run; the wait takes at most
             ``start_timeout`` besides.
