@@ -117,8 +117,9 @@ def _cpu_snapshot(run):
     """CPU seconds of every node process and of this process (the collector, in-process nodes)."""
     out = {'orchestrator': sum(os.times()[:2])}
     procs = dict(run.processes)
-    if getattr(run.recorder, 'pid', None) is not None:
-        procs['recorder'] = run.recorder
+    recorder = getattr(run.recording, 'recorder', None)  # a NodeProcess, or an in-process node
+    if getattr(recorder, 'pid', None) is not None:
+        procs['recorder'] = recorder
     for name, proc in procs.items():
         pid = proc.pid
         if pid is not None:
