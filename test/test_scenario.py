@@ -13,7 +13,9 @@ import pytest
 import yaml
 
 from flexarm_ros.core import params
+from flexarm_ros.core.controller import Reference
 from flexarm_ros.core.expr import parse_number
+from flexarm_ros.core.perturbations import apply_faults, perturbations_from_events
 from flexarm_ros.core.scenario import (
     ActuatorFault, apply_overrides, Collision, list_scenarios, load_scenario,
     SCENARIO_DIR, scenario_from_dict, ScenarioError, SensorConfig, SetpointReference,
@@ -110,7 +112,11 @@ def test_faults_and_collisions_properties():
     fault = load_scenario('actuator_fault').actuator_faults[0]
     assert fault.active(39.999)
     assert not fault.active(11.999)
-    assert fault.delivered(2.0) == pytest.approx(0.2)
+    # the plant's fault kernel: motor 1 delivers efficiency 0.1 x the command once active
+    rows = perturbations_from_events([fault]).fault_rows
+    delivered = apply_faults(np.array([2.0, 2.0]), 12.0, rows)
+    assert delivered[fault.motor - 1] == pytest.approx(0.2)
+    assert delivered[2 - fault.motor] == 2.0
 
 
 # ----------------------------------------------------------------------------
@@ -221,8 +227,9 @@ def test_sensor_profiles(profile, expected):
 
 def test_default_reference_is_the_papers():
     ref = load_scenario('nominal').controller.reference
+    kernel = Reference.sinusoid(ref.amplitude, ref.omega, ref.phase, ref.offset)
     for t in (0.0, 3.7, 25.0):
-        pos, vel = ref.evaluate(t)
+        pos, vel = np.split(kernel(t), 2)  # the controller's reference kernel
         np.testing.assert_allclose(pos, [2 * math.sin(0.05 * PI * t),
                                          2 * math.sin(0.1 * PI * t)], atol=1e-15)
         np.testing.assert_allclose(vel, [0.1 * PI * math.cos(0.05 * PI * t),
@@ -232,10 +239,13 @@ def test_default_reference_is_the_papers():
 def test_waypoints_reference():
     ref = WaypointsReference(times=(1.0, 3.0, 4.0),
                              positions=((0.0, 1.0), (2.0, 1.0), (2.0, -1.0)))
-    cases = [(0.0, [0, 1], [0, 0]), (1.0, [0, 1], [1, 0]), (2.0, [1, 1], [1, 0]),
+    # at t = times[0] the kernel holds (rate 0: test_controller's rule); the removed
+    # WaypointsReference.evaluate gave the first segment's slope there
+    cases = [(0.0, [0, 1], [0, 0]), (1.0, [0, 1], [0, 0]), (2.0, [1, 1], [1, 0]),
              (3.5, [2, 0], [0, -2]), (4.0, [2, -1], [0, 0]), (9.0, [2, -1], [0, 0])]
+    kernel = Reference.waypoints(ref.times, ref.positions)  # the controller's kernel
     for t, pos, vel in cases:
-        p, v = ref.evaluate(t)
+        p, v = np.split(kernel(t), 2)
         np.testing.assert_allclose(p, pos)
         np.testing.assert_allclose(v, vel)
 

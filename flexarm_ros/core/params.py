@@ -23,6 +23,8 @@ __all__ = [
     'DEFAULT_CONFIG',
     'FlexarmParams',
     'MODEL_KEYS',
+    'NONNEGATIVE_MODEL_KEYS',
+    'POSITIVE_MODEL_KEYS',
     'ParameterError',
     'load_config',
     'model_params',
@@ -64,8 +66,9 @@ MODEL_KEYS = {
     'dphi10': '1/m', 'dphi20': '1/m', 'phi1e': '-', 'phi2e': '-',
     'f1': 'Hz', 'f2': 'Hz', 'zeta1': '-', 'zeta2': '-',
 }
-_POSITIVE = ('l1', 'l2', 'J1', 'J2', 'f1', 'f2')
-_NONNEGATIVE = ('zeta1', 'zeta2')
+#: Model parameters that must be > 0, and >= 0.
+POSITIVE_MODEL_KEYS = ('l1', 'l2', 'J1', 'J2', 'f1', 'f2')
+NONNEGATIVE_MODEL_KEYS = ('zeta1', 'zeta2')
 
 #: Named tuple of floats consumed by the numba kernels. ``k1, k2`` are the modal
 #: stiffnesses omega_i^2 and ``d1, d2`` the modal dampings 2 zeta_i omega_i.
@@ -167,9 +170,9 @@ def model_params(values=None, **overrides):
         val = float(val)
         if not math.isfinite(val):
             raise ParameterError(f'model.{key}: must be finite, got {val!r}')
-        if key in _POSITIVE and val <= 0.0:
+        if key in POSITIVE_MODEL_KEYS and val <= 0.0:
             raise ParameterError(f'model.{key}: must be > 0, got {val!r}')
-        if key in _NONNEGATIVE and val < 0.0:
+        if key in NONNEGATIVE_MODEL_KEYS and val < 0.0:
             raise ParameterError(f'model.{key}: must be >= 0, got {val!r}')
         num[key] = val
     w1 = 2.0 * math.pi * num['f1']
