@@ -19,42 +19,14 @@ from sensor_msgs.msg import JointState
 from flexarm_ros.contract.codec import MessageError
 from flexarm_ros.contract.diagnostics import controller_status
 from flexarm_ros.contract.topics import COMMAND_PUB_QOS, LAYOUTS, SENSOR_QOS, Topics
-from flexarm_ros.core.controller import pd_law, PDController, Reference, REFERENCE_KINDS
-from flexarm_ros.nodes.common import (
-    controller_gain_specs, FlexarmNode, ParamSpec, reference_defaults, run)
+from flexarm_ros.core.controller import pd_law, PDController, Reference
+from flexarm_ros.nodes.common import FlexarmNode, node_specs, run
 
-__all__ = ['ControllerNode', 'build_reference', 'main', 'reference_specs']
+__all__ = ['ControllerNode', 'build_reference', 'main']
 
 _WARN_THROTTLE = 1.0
 #: An estimate this much older than the last one answered is a restarted stream [ns].
 _JUMP_BACK_NS = 1_000_000_000
-
-
-def reference_specs():
-    """Return the ``reference.*`` specs; defaults from the shared file, else the paper's."""
-    ref = reference_defaults()
-    return [
-        ParamSpec('reference.type', ref.get('type', 'sinusoid'),
-                  'Reference of the clamped angles: sinusoid (offset + amplitude sin(omega t '
-                  '+ phase)), setpoint (value) or waypoints (piecewise linear through '
-                  'positions at times)', choices=sorted(REFERENCE_KINDS)),
-        ParamSpec('reference.amplitude', ref.get('amplitude', (2.0, 2.0)),
-                  'sinusoid: amplitude per joint [rad]', length=2),
-        ParamSpec('reference.omega', ref.get('omega', (0.0, 0.0)),
-                  'sinusoid: angular frequency per joint [rad/s]', length=2),
-        ParamSpec('reference.phase', ref.get('phase', (0.0, 0.0)),
-                  'sinusoid: phase per joint [rad]', length=2),
-        ParamSpec('reference.offset', ref.get('offset', (0.0, 0.0)),
-                  'sinusoid: offset per joint [rad]', length=2),
-        ParamSpec('reference.value', ref.get('value', (0.0, 0.0)),
-                  'setpoint: desired clamped angles [rad]', length=2),
-        ParamSpec('reference.times', ref.get('times', (0.0, 1.0)),
-                  'waypoints: strictly increasing times [s]', min_length=2, lo=0.0),
-        ParamSpec('reference.positions',
-                  [v for pair in ref.get('positions', ((0.0, 0.0), (0.0, 0.0))) for v in pair],
-                  'waypoints: positions (theta_c1, theta_c2) per time, flattened [rad]',
-                  min_length=4, pairs=True),
-    ]
 
 
 def build_reference(values):
@@ -95,7 +67,7 @@ class ControllerNode(FlexarmNode):
 
     def __init__(self, **kwargs):
         super().__init__('controller', 'controller', sim_time=False, **kwargs)
-        self.declare_specs(controller_gain_specs() + reference_specs())
+        self.declare_specs(node_specs('controller'))
         self.controller = self._build_controller(self.param_values)
         self._warm_up()
         self.torque_publisher = self.create_publisher(

@@ -74,13 +74,13 @@ import yaml
 
 from flexarm_ros.contract.codec import decode_clock, MessageError
 from flexarm_ros.core.scenario import (
-    ActuatorFault, COLLISION_PRESETS, load_scenario, MAX_DURATION, scenario_from_dict,
-    ScenarioError)
+    ActuatorFault, load_scenario, MAX_DURATION, scenario_from_dict, ScenarioError)
 from flexarm_ros.core.yamlsafe import safe_load
 from flexarm_ros.nodes.common import (
-    CLOCK_QOS, EVENTS_QOS, FlexarmNode, ParamSpec, run, steady_clock, time_from_ns,
-    Topics)
+    CLOCK_QOS, EVENTS_QOS, FlexarmNode, node_specs, ParamSpec, run, steady_clock,
+    time_from_ns, Topics)
 from flexarm_ros.nodes.drain import Drained, DrainedSubscriptions, take_latest
+from flexarm_ros.schema import EVENT_TYPES, setting
 
 __all__ = [
     'EVENTS_QOS',
@@ -101,14 +101,8 @@ EVENTS_TOPIC = Topics.EVENTS
 #: Name of the plant node, relative to the injector's namespace.
 PLANT_NODE = 'plant'
 
-EVENT_TYPES = ('actuator_fault', 'collision')
-FAULT_MODES = ('efficiency', 'stuck', 'zero', 'bias')
-#: Values of ``event.preset``: none, or a point of :data:`COLLISION_PRESETS`.
-PRESETS = ('',) + tuple(COLLISION_PRESETS)
-MAPPINGS = ('paper', 'full')
-#: Bound of ``event.bias`` [N m] and of each ``event.force`` component [N].
-MAX_BIAS = 1e3
-MAX_FORCE = 1e3
+#: Values of ``event.preset``: none, or a point of :data:`~flexarm_ros.schema.COLLISION_PRESETS`.
+PRESETS = setting('event.preset').choices
 
 #: QoS of ``~/fire`` and ``~/clear``: the services default (reliable,
 #: volatile) keeping 1000 requests instead of 10, so that a burst of requests
@@ -145,48 +139,7 @@ class _PresetSpec(ParamSpec):
 
 def injector_specs():
     """Return the injector's parameters: ``event.*``, ``scenario`` and ``plant_timeout``."""
-    return [
-        ParamSpec('event.type', 'actuator_fault', 'Kind of the event ~/fire sends',
-                  choices=EVENT_TYPES),
-        ParamSpec('event.motor', 1, 'actuator_fault: the faulty motor', lo=1, hi=2),
-        ParamSpec('event.mode', 'efficiency',
-                  'actuator_fault: efficiency (delivers event.efficiency x the command), '
-                  'stuck (keeps the torque of its first step), zero (no torque) or bias '
-                  '(the command + event.bias)', choices=FAULT_MODES),
-        ParamSpec('event.efficiency', 0.1,
-                  'actuator_fault, mode efficiency: fraction of the commanded torque the '
-                  'motor delivers (the paper: 0.1)', lo=0.0, hi=1.0),
-        ParamSpec('event.bias', 0.0,
-                  'actuator_fault, mode bias: torque added to the command [N m]',
-                  lo=-MAX_BIAS, hi=MAX_BIAS),
-        _PresetSpec('event.preset', '',
-                    "collision: the paper's contact point, O1 (elbow: link 1 at 1.0) or O2e "
-                    "(deformed forearm tip: link 2 at 1.0); '' = event.link and "
-                    'event.position. Not allowed for an actuator_fault', choices=PRESETS),
-        ParamSpec('event.link', 1, 'collision without preset: the link pushed, 1 or 2',
-                  lo=1, hi=2),
-        ParamSpec('event.position', 1.0,
-                  'collision without preset: contact point as a fraction of the link length',
-                  lo=0.0, hi=1.0),
-        ParamSpec('event.force', [-1.0, -1.0],
-                  'collision: planar force (Fx, Fy) in the world frame [N]',
-                  lo=-MAX_FORCE, hi=MAX_FORCE, length=2),
-        ParamSpec('event.mapping', 'paper',
-                  'collision: paper (extra joint torques J_P(theta_c)^T F) or full '
-                  '(generalized force J_P(q)^T F of the deformed point)', choices=MAPPINGS),
-        ParamSpec('event.start', -1.0,
-                  'Sim time the event begins [s]; negative or already past = now (the '
-                  "plant's latest /clock)", lo=-MAX_DURATION, hi=MAX_DURATION),
-        ParamSpec('event.duration', 0.0,
-                  'How long the event lasts [s]; 0 = until ~/clear', lo=0.0, hi=MAX_DURATION),
-        ParamSpec('scenario', '',
-                  'Scenario file or bundled name (nominal, actuator_fault, collisions) whose '
-                  "events are sent to the plant once it is up; '' = none", read_only=True),
-        ParamSpec('plant_timeout', 5.0,
-                  "Wall time a request waits for the plant's parameter services, for each of "
-                  'their answers and behind earlier requests [s]',
-                  lo=0.0, hi=MAX_DURATION, strict=True),
-    ]
+    return node_specs('injector', classes={'event.preset': _PresetSpec})
 
 
 def _ns(seconds):

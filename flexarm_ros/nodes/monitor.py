@@ -47,7 +47,7 @@ from flexarm_ros.contract.topics import (
     COMMAND_PUB_QOS, DEEP_SENSOR_QOS, LAYOUTS, MONITOR_STAMPED_NAMES, Topics)
 from flexarm_ros.core.monitor import Monitor
 from flexarm_ros.core.pairing import HOLD, RESTART, StampBuffer, StreamGuard
-from flexarm_ros.nodes.common import FlexarmNode, monitor_specs, ParamSpec, run
+from flexarm_ros.nodes.common import FlexarmNode, node_specs, run
 
 __all__ = ['FLAG_STATUS', 'INPUT_QOS', 'MonitorNode', 'RESTART_GAP', 'STAMPED_NAMES', 'main']
 
@@ -78,12 +78,7 @@ class MonitorNode(FlexarmNode):
 
     def __init__(self, **kwargs):
         super().__init__('monitor', 'anomaly monitor', sim_time=False, **kwargs)
-        self.declare_specs(monitor_specs() + [
-            ParamSpec('restart_confirm', 20,
-                      'Samples in a row from a new estimate writer, or more than 1 s from '
-                      'the running stamps, that confirm a restarted stream (reset to flag 1)',
-                      lo=1, hi=100_000),
-        ])
+        self.declare_specs(node_specs('monitor'))
         values = self.param_values
         self.monitor = Monitor(values['monitor.threshold'], values['monitor.dwell'])
         Monitor(values['monitor.threshold'], values['monitor.dwell']).update(

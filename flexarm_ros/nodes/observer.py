@@ -49,18 +49,14 @@ from flexarm_ros.contract.stamps import index_from_ns, stamp_ns
 from flexarm_ros.contract.topics import COMMAND_QOS, LAYOUTS, SENSOR_QOS, Topics
 from flexarm_ros.core.observer import DriftObserver
 from flexarm_ros.core.pairing import HOLD, RESTART, StampBuffer, StreamGuard
-from flexarm_ros.core.scenario import MAX_DURATION
-from flexarm_ros.nodes.common import (
-    check_model, controller_gain_specs, dt_spec, FlexarmNode, model_specs, observer_specs,
-    ParamSpec, run, steady_clock)
+from flexarm_ros.nodes.common import check_model, FlexarmNode, node_specs, run, steady_clock
+from flexarm_ros.schema import REPUBLISH_AFTER
 
 __all__ = ['ObserverNode', 'REPUBLISH_AFTER', 'STRUCTURAL', 'main']
 
 #: Parameters that define the run: changes are refused once estimation has started.
 STRUCTURAL = ('initial_estimate', 'dt')
 _WATCHDOG_PERIOD = 0.02
-#: ``republish_after`` that ``flexarm-run`` sets [s].
-REPUBLISH_AFTER = 0.05
 #: Buffered messages kept per input (the oldest are dropped beyond).
 _MAX_PENDING = 1000
 _WARN_THROTTLE = 1.0
@@ -81,27 +77,7 @@ class ObserverNode(FlexarmNode):
 
     def __init__(self, **kwargs):
         super().__init__('observer', 'observer', sim_time=False, **kwargs)
-        self.declare_specs(model_specs() + controller_gain_specs() + observer_specs() + [
-            ParamSpec('initial_estimate', [0.0] * 8,
-                      'Initial estimate xhat_0, same layout as the plant state', length=8),
-            dt_spec(),
-            ParamSpec('input_timeout', 0.5,
-                      'Wall time to wait for the command/reference of a sample once a later '
-                      'sample is complete, before stepping with the held inputs [s]',
-                      lo=0.0, hi=MAX_DURATION, strict=True),
-            ParamSpec('republish_after', 0.0,
-                      'Wall time after which an estimate whose inputs have not come is '
-                      'published once more (estimated_encoders is best effort: a lost one '
-                      'leaves the controller nothing to answer) [s]; 0 = never '
-                      f'(flexarm-run sets {REPUBLISH_AFTER})', lo=0.0, hi=MAX_DURATION),
-            ParamSpec('max_lag', 0,
-                      'Realtime overload: when the newest complete sample is more than this '
-                      'many samples ahead of the estimate, integrate up to it with the held '
-                      'inputs and publish only the newest estimate; 0 = never (every sample '
-                      'answered, as a replay or re-diagnosis needs; flexarm-run sets 2 in '
-                      'realtime)',
-                      lo=0, hi=1_000_000),
-        ])
+        self.declare_specs(node_specs('observer'))
         self.observer = self._build_observer(self.param_values)
         self._warm_up()
 

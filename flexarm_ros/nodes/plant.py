@@ -64,74 +64,21 @@ from flexarm_ros.contract.diagnostics import plant_status
 from flexarm_ros.contract.stamps import stamp_ns
 from flexarm_ros.contract.topics import (
     CLOCK_QOS, COMMAND_PUB_QOS, COMMAND_QOS, EVENTS_QOS, LAYOUTS, SENSOR_QOS, Topics)
-from flexarm_ros.core.integrators import INTEGRATORS
 from flexarm_ros.core.plant import Plant
-from flexarm_ros.core.scenario import MAX_DURATION
-from flexarm_ros.core.sensors import PROFILES, SensorModel
+from flexarm_ros.core.sensors import SensorModel
 from flexarm_ros.core.stepping import carry_stuck_torques, CommandGate
 from flexarm_ros.nodes.common import (
-    check_model, dt_spec, FlexarmNode, model_specs, ParamSpec, parse_events, run, steady_clock)
+    check_model, FlexarmNode, node_specs, parse_events, run, steady_clock)
 from flexarm_ros.nodes.injector import normalize_events
+from flexarm_ros.schema import CLOCK_MODES
 
 __all__ = ['CLOCK_MODES', 'PlantNode', 'STRUCTURAL', 'main']
 
-CLOCK_MODES = ('lockstep', 'realtime')
 #: Parameters that define the run: changes are refused once stepping has started.
 STRUCTURAL = ('dt', 'initial_state', 'integrator', 'clock_mode', 'sensors.profile',
               'sensors.seed')
 _START_POLL = 0.02
 _WARN_THROTTLE = 1.0
-
-
-def plant_specs(profile='ideal'):
-    """Scenario-dependent parameters of the plant; sensor defaults from ``profile``."""
-    prof = PROFILES[profile]
-    return [
-        ParamSpec('initial_state', [0.0] * 8,
-                  'Initial state (theta1, theta2, delta1, delta2 and their rates) '
-                  '[rad, rad, -, -, rad/s, rad/s, 1/s, 1/s]', length=8),
-        dt_spec(),
-        ParamSpec('duration', 0.0, 'Run length [s], an integer multiple of dt; 0 = forever',
-                  lo=0.0, hi=1e6),
-        ParamSpec('clock_mode', 'lockstep',
-                  'lockstep: step when the command for the sample arrives; realtime: step '
-                  'on a wall-clock timer at 1/dt with the latest command', choices=CLOCK_MODES),
-        ParamSpec('step_timeout', 1.0,
-                  'Lockstep: wall time to wait for the command of a sample before stepping '
-                  'with the held command [s]', lo=0.0, hi=MAX_DURATION, strict=True),
-        ParamSpec('start_delay', 5.0,
-                  'Wall time after which stepping starts (autostart), or ~/start is accepted, '
-                  'even if the loop is not connected (torque_command without a publisher, '
-                  'encoders without a subscriber, a known endpoint unmatched) [s]',
-                  lo=0.0, hi=MAX_DURATION),
-        ParamSpec('autostart', True,
-                  'Start stepping by itself once the loop is connected (or after '
-                  'start_delay); false: publish /clock 0 and take no step until the ~/start '
-                  'service (std_srvs/srv/Trigger) is called'),
-        ParamSpec('integrator', 'rk4', 'Fixed-step integrator of the plant',
-                  choices=sorted(INTEGRATORS)),
-        ParamSpec('publish_clock', True, 'Publish the simulated time on /clock'),
-        ParamSpec('events', '[]',
-                  'Faults and collisions: a YAML list of events with the schema of the '
-                  "scenario files' events section; may be set while running (acts from the "
-                  'next step)'),
-        ParamSpec('sensors.encoder_cpr', int(prof['encoder_cpr']),
-                  'Encoder counts per revolution after quadrature decoding; 0 = exact',
-                  lo=0, hi=2 ** 31 - 1),
-        ParamSpec('sensors.tip_noise_std', float(prof['tip_noise_std']),
-                  'Standard deviation of the tip-sensor noise [rad]; 0 = none',
-                  lo=0.0, hi=1.0),
-        ParamSpec('sensors.torque_limit', list(prof['torque_limit']),
-                  'Motor torque saturation per motor [N m]; 0 = none', lo=0.0, length=2),
-        ParamSpec('sensors.command_timeout', float(prof['command_timeout']),
-                  'Realtime: zero the motor torques when no command arrived for this long '
-                  '[s]; 0 = never', lo=0.0, hi=MAX_DURATION),
-        ParamSpec('sensors.seed', int(prof['seed']), 'Seed of the tip-noise generator',
-                  lo=0, hi=2 ** 31 - 1),
-        ParamSpec('max_command_ahead', 100,
-                  'Torque commands stamped more than this many samples after the current '
-                  'one are refused (counted future_commands)', lo=1, hi=1_000_000),
-    ]
 
 
 class PlantNode(FlexarmNode):
@@ -147,12 +94,12 @@ class PlantNode(FlexarmNode):
 
     def __init__(self, **kwargs):
         super().__init__('plant', 'plant', sim_time=False, **kwargs)
-        self.declare_specs(model_specs())
-        profile_spec = ParamSpec('sensors.profile', 'ideal',
-                                 'Sensor/actuator profile; sets the defaults of the other '
-                                 'sensors.* parameters', choices=sorted(PROFILES))
-        profile = self.declare_specs([profile_spec])['sensors.profile']
-        self.declare_specs(plant_specs(profile))
+        specs = node_specs('plant')
+        # sensors.profile first: its value gives the defaults of the other sensors.*
+        profile = self.declare_specs(
+            [s for s in specs if s.name == 'sensors.profile'])['sensors.profile']
+        self.declare_specs([s for s in node_specs('plant', profile)
+                            if s.name != 'sensors.profile'])
         self.started = False
         self.validate_parameters(self.param_values, set())  # raises on a bad override
         self.plant = self._build_plant(self.param_values)

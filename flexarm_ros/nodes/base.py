@@ -1,0 +1,188 @@
+"""
+The base node of the suite, :class:`FlexarmNode`: namespace, declared parameters, diagnostics.
+
+Every process that imports it (the nodes, the orchestrator, the tests) gets
+the suite's Fast DDS profile before it creates its first participant
+(:func:`flexarm_ros.contract.dds.use_dds_profile`).
+"""
+
+import sys
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from flexarm_ros.contract.dds import use_dds_profile
+from flexarm_ros.contract.diagnostics import diagnostic_array
+from flexarm_ros.contract.topics import DIAGNOSTICS_QOS, NAMESPACE, Topics
+
+__all__ = ['FlexarmNode', 'steady_clock']
+
+use_dds_profile()
+
+
+def steady_clock():
+    """Return a wall (steady) clock for timers that must not follow simulated time."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+class FlexarmNode(Node):
+    """
+    A node of the suite: namespace, declared parameters and diagnostics.
+
+    Parameters
+    ----------
+    node_name : str
+    component : str
+        Suffix of the node's diagnostic status name.
+    sim_time : bool
+        Default of ``use_sim_time``. The loop nodes (plant, observer,
+        controller, monitor) take their time from the stamps of their inputs
+        and default to False, so that they do not subscribe to ``/clock``
+        (a 1 kHz stream); the injector and the recorder default to True.
+    **kwargs
+        Passed to ``rclpy.node.Node`` (``context``, ``cli_args``,
+        ``parameter_overrides``, ``namespace``...); the namespace defaults to
+        :data:`NAMESPACE`.
+
+    Notes
+    -----
+    ``use_sim_time`` given as an override (on the command line, in a
+    parameter file or in ``parameter_overrides``) wins over ``sim_time``.
+    Subclasses declare their parameters with :meth:`declare_specs`, build
+    their state, then call :meth:`enable_parameter_validation`; live changes
+    are checked by each :class:`ParamSpec`, then by :meth:`validate_parameters`
+    on the merged values, and applied by :meth:`apply_parameters` once rclpy
+    has stored them.
+
+    """
+
+    def __init__(self, node_name, component, sim_time=True, **kwargs):
+        kwargs.setdefault('namespace', NAMESPACE)
+        super().__init__(node_name, **kwargs)
+        overrides = getattr(self, '_parameter_overrides', {})
+        if 'use_sim_time' not in overrides and sim_time:
+            self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, True)])
+        self.param_specs = {}
+        self.param_values = {}
+        self._throttle = {}
+        self.status_name = f'{self.get_fully_qualified_name()}: {component}'
+        self.hardware_id = self.get_namespace().strip('/') or NAMESPACE
+        self.diagnostics_publisher = self.create_publisher(
+            DiagnosticArray, Topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+
+    def log_throttled(self, level, message, period=1.0):
+        """
+        Log ``message`` at ``level`` at most once per ``period`` wall seconds per call site.
+
+        rclpy's own ``throttle_duration_sec`` finds the caller's frame and
+        source file on every call, logged or not (hundreds of microseconds):
+        on a per-sample path that cost more than the sample's work.
+        """
+        frame = sys._getframe(1)
+        key = (frame.f_code, frame.f_lineno)
+        now = time.monotonic()
+        last = self._throttle.get(key)
+        if last is not None and now - last < period:
+            return False
+        self._throttle[key] = now
+        getattr(self.get_logger(), level)(message)
+        return True
+
+    def declare_specs(self, specs):
+        """
+        Declare parameters and return their (validated) values.
+
+        Raises
+        ------
+        ValueError
+            If an override (parameter file, command line) fails its check.
+
+        """
+        out = {}
+        for spec in specs:
+            param = self.declare_parameter(spec.name, spec.value, spec.descriptor())
+            out[spec.name] = spec.check(param.value)
+            self.param_specs[spec.name] = spec
+        self.param_values.update(out)
+        return out
+
+    def enable_parameter_validation(self):
+        """Register the live-change validation and the post-set application."""
+        self.add_on_set_parameters_callback(self.parameters_callback)
+        self.add_post_set_parameters_callback(self.parameters_set_callback)
+
+    def parameters_callback(self, parameters):
+        """Validate a set-parameters request; the node state is not touched."""
+        changes = {}
+        for param in parameters:
+            spec = self.param_specs.get(param.name)
+            if spec is None:
+                continue
+            try:
+                changes[param.name] = spec.check(param.value)
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        if changes:
+            merged = dict(self.param_values)
+            merged.update(changes)
+            try:
+                self.validate_parameters(merged, set(changes))
+            except ValueError as exc:
+                return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def parameters_set_callback(self, parameters):
+        """Apply parameters rclpy has accepted and stored."""
+        changes = {p.name: self.param_specs[p.name].check(p.value)
+                   for p in parameters if p.name in self.param_specs}
+        if changes:
+            self.param_values.update(changes)
+            self.apply_parameters(set(changes))
+
+    def validate_parameters(self, values, changed):
+        """
+        Check the merged parameter values of a request (override in subclasses).
+
+        Parameters
+        ----------
+        values : dict
+            Every parameter of :attr:`param_specs`, with the request applied.
+        changed : set of str
+            The names the request sets.
+
+        Raises
+        ------
+        ValueError
+            To refuse the request; the message is the reason given back.
+
+        """
+
+    def apply_parameters(self, changed):
+        """Take accepted values of :attr:`param_values` into use (override in subclasses)."""
+
+    def publish_status(self, level, message, values, stamp=None):
+        """
+        Publish one status on ``/diagnostics``.
+
+        Parameters
+        ----------
+        level : bytes
+            ``DiagnosticStatus.OK``, ``WARN`` or ``ERROR``.
+        message : str
+            The status message.
+        values : dict
+            Key-values of the status (formatted with ``str``, floats with 6
+            significant digits).
+        stamp : int or builtin_interfaces.msg.Time, optional
+            Sim time of the sample the status describes ([ns] or a Time);
+            default the node clock.
+
+        """
+        if stamp is None:
+            stamp = self.get_clock().now().to_msg()
+        self.diagnostics_publisher.publish(diagnostic_array(
+            self.status_name, self.hardware_id, level, message, values, stamp))

@@ -1,0 +1,59 @@
+"""
+The plant's ``events`` parameter: a YAML (or JSON) list of scenario events.
+
+Read with the scenario loader's rules (:func:`~flexarm_ros.core.scenario.scenario_from_dict`)
+into the core's :class:`~flexarm_ros.core.perturbations.PerturbationSet`.
+"""
+
+import json
+
+import yaml
+
+from flexarm_ros.core.scenario import MAX_DURATION, scenario_from_dict
+from flexarm_ros.core.simulator import Simulation
+from flexarm_ros.core.yamlsafe import safe_load
+
+__all__ = ['parse_events']
+
+#: Longest ``events`` text read as JSON (longer ones go to the bounded YAML loader).
+_MAX_JSON = 1 << 20
+
+
+def parse_events(text):
+    """
+    Read the plant's ``events`` parameter: a YAML (or JSON) list of scenario events.
+
+    Parameters
+    ----------
+    text : str
+        The ``events`` list with the schema of the scenario files, e.g.
+        ``'[{type: actuator_fault, start: 12, motor: 1, mode: efficiency,
+        efficiency: 0.1}]'``; empty for none.
+
+    Returns
+    -------
+    flexarm_ros.core.perturbations.PerturbationSet
+
+    Raises
+    ------
+    ValueError
+        If the text is not YAML or an event is invalid (the message names it).
+
+    """
+    try:
+        # JSON (what the injector and flexarm-run set) first: PyYAML takes ~3 ms per event
+        data = json.loads(text) if len(text) <= _MAX_JSON else None
+    except (ValueError, RecursionError):
+        data = None
+    if data is None:
+        try:
+            data = safe_load(text, source='events') if text.strip() else []
+        except yaml.YAMLError as exc:
+            detail = ' '.join(str(exc).split())
+            raise ValueError(f'events: not valid YAML: {detail}') from None
+    if data is None:
+        data = []
+    scenario = scenario_from_dict(
+        {'name': 'plant', 'duration': MAX_DURATION, 'initial_state': [0.0] * 8,
+         'events': data}, source='parameter events')
+    return Simulation.from_scenario(scenario).perturbations
