@@ -246,10 +246,20 @@ def sensor_config(value, key='sensors'):
     return SensorConfig(profile=profile, **vals)
 
 
+def _with_declared(defaults, key, items):
+    """Return shared defaults whose section ``key`` falls back to the declared defaults."""
+    defaults = dict(defaults) if isinstance(defaults, dict) else {}
+    section = {name: item.default for name, item in items.items() if item.default is not None}
+    if isinstance(defaults.get(key), dict):
+        section.update(defaults[key])
+    defaults[key] = section
+    return defaults
+
+
 def _values(data, key, defaults):
     """Return the checked settings of section ``key``, the scenario's over the shared file's."""
     items = _settings(key)
-    merged = kp.section(data, key, tuple(items), defaults)
+    merged = kp.section(data, key, tuple(items), _with_declared(defaults, key, items))
     return {name: kp.setting_value(item, merged[name], kp.join(key, name))
             for name, item in items.items()}
 
@@ -258,7 +268,7 @@ def controller_config(data, defaults):
     """Validate the ``controller`` section (gains, and the reference: the paper's if absent)."""
     items = _settings('controller')
     ctrl = kp.section(data, 'controller', tuple(items) + ('reference',),
-                      _with_reference_default(defaults))
+                      _with_declared(_with_reference_default(defaults), 'controller', items))
     gains = {name: kp.setting_value(item, ctrl[name], f'controller.{name}')
              for name, item in items.items()}
     return ControllerConfig(reference=_reference(ctrl['reference'], 'controller.reference'),

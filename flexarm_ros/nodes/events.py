@@ -13,10 +13,46 @@ from flexarm_ros.core.scenario import MAX_DURATION, scenario_from_dict
 from flexarm_ros.core.simulator import Simulation
 from flexarm_ros.core.yamlsafe import safe_load
 
-__all__ = ['parse_events']
+__all__ = ['parse_events', 'read_events']
 
 #: Longest ``events`` text read as JSON (longer ones go to the bounded YAML loader).
 _MAX_JSON = 1 << 20
+
+
+def read_events(text, what='events'):
+    """
+    Read a YAML (or JSON) list of events into plain Python data, not yet validated.
+
+    Parameters
+    ----------
+    text : str
+        The list; empty for none.
+    what : str
+        Name of the list in error messages.
+
+    Returns
+    -------
+    object
+        The parsed document (``[]`` for an empty text).
+
+    Raises
+    ------
+    ValueError
+        If the text is not YAML.
+
+    """
+    try:
+        # JSON (what the injector and flexarm-run set) first: PyYAML takes ~3 ms per event
+        data = json.loads(text) if len(text) <= _MAX_JSON else None
+    except (ValueError, RecursionError):
+        data = None
+    if data is None:
+        try:
+            data = safe_load(text, source=what) if text.strip() else []
+        except yaml.YAMLError as exc:
+            detail = ' '.join(str(exc).split())
+            raise ValueError(f'{what}: not valid YAML: {detail}') from None
+    return [] if data is None else data
 
 
 def parse_events(text):
@@ -40,19 +76,7 @@ def parse_events(text):
         If the text is not YAML or an event is invalid (the message names it).
 
     """
-    try:
-        # JSON (what the injector and flexarm-run set) first: PyYAML takes ~3 ms per event
-        data = json.loads(text) if len(text) <= _MAX_JSON else None
-    except (ValueError, RecursionError):
-        data = None
-    if data is None:
-        try:
-            data = safe_load(text, source='events') if text.strip() else []
-        except yaml.YAMLError as exc:
-            detail = ' '.join(str(exc).split())
-            raise ValueError(f'events: not valid YAML: {detail}') from None
-    if data is None:
-        data = []
+    data = read_events(text)
     scenario = scenario_from_dict(
         {'name': 'plant', 'duration': MAX_DURATION, 'initial_state': [0.0] * 8,
          'events': data}, source='parameter events')

@@ -70,16 +70,15 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
-import yaml
 
 from flexarm_ros.contract.codec import decode_clock, MessageError
 from flexarm_ros.core.scenario import (
     ActuatorFault, load_scenario, MAX_DURATION, scenario_from_dict, ScenarioError)
-from flexarm_ros.core.yamlsafe import safe_load
 from flexarm_ros.nodes.common import (
     CLOCK_QOS, EVENTS_QOS, FlexarmNode, node_specs, ParamSpec, run, steady_clock,
     time_from_ns, Topics)
 from flexarm_ros.nodes.drain import Drained, DrainedSubscriptions, take_latest
+from flexarm_ros.nodes.events import read_events
 from flexarm_ros.schema import EVENT_TYPES, setting
 
 __all__ = [
@@ -170,16 +169,7 @@ def normalize_events(data, what='events'):
 
     """
     if isinstance(data, str):
-        text = data
-        try:
-            # JSON (what the injector sets) first: PyYAML takes ~3 ms per event
-            data = json.loads(text)
-        except (ValueError, RecursionError):
-            try:
-                data = safe_load(text, source=what) if text.strip() else []
-            except yaml.YAMLError as exc:
-                detail = ' '.join(str(exc).split())
-                raise ValueError(f'{what}: not valid YAML: {detail}') from None
+        data = read_events(data, what)
     if data is None:
         data = []
     try:
