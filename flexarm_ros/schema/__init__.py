@@ -95,6 +95,7 @@ def param_value(item, value):
     Parameters
     ----------
     item : Setting
+        The setting whose kind decides the conversion.
     value : object
         A number, a string, or a sequence (nested pairs are flattened).
 
