@@ -36,6 +36,7 @@ from flexarm_ros.core._jit import njit
 from flexarm_ros.core.model import _clamped_angles_into
 from flexarm_ros.core.monitor import monitor_epsilon, monitor_update, NOT_ACTIVE
 from flexarm_ros.core.observer import _observer_step_ws, _observer_workspace, FIELDS
+from flexarm_ros.core.params import params_scalar
 
 __all__ = ['AnalysisSettings', 'RerunResult', 'analysis_loop', 'rerun']
 
@@ -140,7 +141,9 @@ def analysis_loop(k0, dt, y, u, ref, xh0, mon, field, gamma, eta, sigma, kp, kd,
     """
     Re-run observer and monitor over the rows of ``y`` (n, 3), ``u`` (n, 2), ``ref`` (n, 4).
 
-    Row ``i`` is step ``k0 + i`` (time ``(k0 + i) dt``). ``mon`` is the
+    Row ``i`` is step ``k0 + i`` (time ``(k0 + i) dt``). ``p`` is the model
+    as a :class:`~flexarm_ros.core.params.FlexarmParams` or, as :func:`rerun`
+    passes it, a :func:`~flexarm_ros.core.params.params_scalar`. ``mon`` is the
     monitor state ``(flag, since)``, updated in place. Writes ``xhat_k``,
     ``epsilon_k``, the flag, ``lambda_min`` and the DLS branch of each step
     into the ``out_*`` arrays and counts in ``held`` (3,) the steps that used
@@ -314,8 +317,8 @@ def rerun(y, u, ref, dt, settings, k0=0):
     if n:
         done, diverged = analysis_loop(
             int(k0), dt, y, u, ref, s.xhat0, mon, FIELDS[s.field], s.gamma, s.eta, s.sigma,
-            s.kp, s.kd, s.threshold, s.dwell, s.params, out_xh, out_eps, out_flag, out_lam,
-            out_dls, held)
+            s.kp, s.kd, s.threshold, s.dwell, params_scalar(s.params), out_xh, out_eps,
+            out_flag, out_lam, out_dls, held)
     cut = slice(0, done)
     return RerunResult(out_xh[cut], out_eps[cut], out_flag[cut], out_lam[cut], out_dls[cut],
                        int(done), bool(diverged),

@@ -27,6 +27,7 @@ __all__ = [
     'load_config',
     'model_params',
     'params_record',
+    'params_scalar',
 ]
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
@@ -92,6 +93,20 @@ def params_record(p):
     :meth:`Plant.step <flexarm_ros.core.plant.Plant.step>`) pass this record.
     """
     return np.array([tuple(float(v) for v in p)], dtype=PARAMS_DTYPE)
+
+
+def params_scalar(p):
+    """
+    Return ``p`` as one record of :data:`PARAMS_DTYPE` (a ``numpy.record``).
+
+    The offline loops (:func:`~flexarm_ros.core.simulator.run_loop`,
+    :func:`~flexarm_ros.core.analysis.analysis_loop`) take the model in this
+    form: numba types it as the element of :func:`params_record`, so the
+    kernels they share with the nodes are compiled once for one parameter
+    type, not once for the named tuple and once for the record. Its fields
+    read as attributes in plain Python too (``NUMBA_DISABLE_JIT=1``).
+    """
+    return params_record(p).view(np.recarray)[0]
 
 
 def load_config(path=None):

@@ -33,6 +33,7 @@ from .integrators import INTEGRATORS
 from .model import _clamped_angles_into
 from .monitor import Monitor, monitor_epsilon, monitor_update
 from .observer import _observer_step_ws, _observer_workspace, FIELDS
+from .params import params_scalar
 from .perturbations import perturbations_from_events, PerturbationSet
 from .plant import _plant_step_into
 from .sensors import _sense_into, SensorModel
@@ -175,7 +176,10 @@ def run_loop(k0, k1, dt, x, xh, mon, faults, collisions, noise, cpr, torque_limi
 
     ``x``, ``xh`` are the states at ``t_k0`` (not modified); ``mon`` and
     ``faults`` are updated in place; ``noise[k - k0]`` is the tip-sensor noise
-    of sample ``k``. The steps are those of the public kernels
+    of sample ``k``; ``p`` is the model as a
+    :class:`~flexarm_ros.core.params.FlexarmParams` or, as :meth:`Simulation.run`
+    passes it, a :func:`~flexarm_ros.core.params.params_scalar` (the nodes'
+    type: the kernels then compile once for both). The steps are those of the public kernels
     (:func:`~flexarm_ros.core.plant.plant_step`,
     :func:`~flexarm_ros.core.observer.observer_step`, ...) in their
     allocation-free form, with all work arrays made once per call.
@@ -354,6 +358,7 @@ class Simulation:
         x = self.x0.copy()
         xh = self.xhat0.copy()
         chunk = max(1, int(round(chunk_seconds / self.dt)))
+        p = params_scalar(self.p)  # the nodes' parameter type: the kernels compile once
         t_wall = time.perf_counter()
         k = 0
         while k < n:
@@ -365,7 +370,7 @@ class Simulation:
                 INTEGRATORS[self.integrator], *args_ref, self.controller.kp,
                 self.controller.kd, FIELDS[obs['field']], np.asarray(obs['gamma'], float),
                 float(obs['eta']), float(obs['sigma']), self.monitor.threshold,
-                self.monitor.dwell, self.p, series['t'], series['x'], series['xhat'],
+                self.monitor.dwell, p, series['t'], series['x'], series['xhat'],
                 series['y'], series['u'], series['u_motor'], series['u_ext'], series['ref'],
                 series['epsilon'], series['flag'], series['lambda_min'], series['dls'])
             if k_stop < k1:
