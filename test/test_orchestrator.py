@@ -42,12 +42,14 @@ from flexarm_ros.orchestrator import (
 
 DOMAIN = isolate_dds()
 
-# actuator_fault converges (flag 1 -> 2) at 1.96 s: the fault moved from 12 s to
-# 4 s is detected at 7.08 s offline, so an 8 s run shows 1 -> 2 -> 3.
-FAULT = ['duration=8', 'events[0].start=4']
-# collisions with O1 at 3-5 s and O2e at 10-12 s: detected at 5.28 s and 11.83 s.
-COLLISIONS = ['duration=13', 'events[0].start=3', 'events[0].end=5',
-              'events[1].start=10', 'events[1].end=12']
+# actuator_fault with a 0.2 s dwell (as test_graph_lockstep.py) converges (flag 1 -> 2)
+# at 0.66 s: the fault moved from 12 s to 1 s is detected at 1.80 s offline, so a
+# 2 s run shows 1 -> 2 -> 3.
+FAULT = ['duration=2', 'events[0].start=1', 'monitor.dwell=0.2']
+# collisions with O1 at 1-1.5 s and O2e at 3.5-4.5 s, dwell 0.2 s: detected at 1.56 s
+# and 4.12 s offline, the flag back to 2 at 2.81 s in between (1 -> 2 -> 3 -> 2 -> 3).
+COLLISIONS = ['duration=5', 'monitor.dwell=0.2', 'events[0].start=1', 'events[0].end=1.5',
+              'events[1].start=3.5', 'events[1].end=4.5']
 # a short actuator_fault run with its event (recording tests)
 SHORT_FAULT = ['duration=1.5', 'events[0].start=1']
 TOL = 1e-9
