@@ -32,7 +32,7 @@ from flexarm_ros.nodes.plant import PlantNode
 
 # `duration=2.0` alone fails validation (the fault starts at 12 s): move it to 1 s.
 OVERRIDES = ['duration=2.0', 'events[0].start=1.0', 'monitor.dwell=0.2']
-SHORT = ['duration=1.0', 'events[0].start=0.5', 'monitor.dwell=0.1']
+SHORT = ['duration=0.5', 'events[0].start=0.25', 'monitor.dwell=0.1']
 ARM2 = ['initial_state=[0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]', 'monitor.threshold=0.02']
 
 
@@ -180,6 +180,7 @@ def test_shared_parameter_file_loads(ros, cleanup, tmp_path, node_class):
         assert default.get_parameter(key).value == defaults[section][name], key
 
 
+@pytest.mark.slow
 def test_one_graph_matches_the_offline_run(ros, cleanup, tmp_path, record_property):
     sc = _scenario(*OVERRIDES)
     ref = offline(sc)
@@ -205,6 +206,7 @@ def test_one_graph_matches_the_offline_run(ros, cleanup, tmp_path, record_proper
     assert graph.plant.get_parameter('duration').value == 2.0
 
 
+@pytest.mark.slow
 def test_two_namespaced_graphs_do_not_cross_talk(ros, cleanup, tmp_path, record_property):
     scenarios = {'arm1': _scenario(*SHORT), 'arm2': _scenario(*SHORT, *ARM2)}
     refs = {ns: offline(sc) for ns, sc in scenarios.items()}

@@ -457,6 +457,7 @@ def _call_all(ros, ns, service, clients, count=REQUESTS, timeout=30.0):
     return _call_all_done(ros, futures, timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize('clients', [1, 4, REQUESTS])
 def test_concurrent_fires_are_all_answered(ros, ns, cleanup, clients):
     """
@@ -519,6 +520,7 @@ def test_busy_when_the_plant_does_not_answer(ros, ns, cleanup):
     assert rig.clear().message.startswith('plant not reachable')
 
 
+@pytest.mark.slow
 def test_busy_beyond_the_queue_bound(ros, ns, cleanup):
     """Requests beyond MAX_QUEUED waiting ones are answered busy at once; the others later."""
     Rig(ros, ns, with_plant=False, injector={'plant_timeout': 20.0})

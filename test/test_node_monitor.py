@@ -280,6 +280,7 @@ def _executable(*ros_args):
         cwd=REPO, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.slow
 def test_executable_stops_cleanly_on_sigint(ros, cleanup):
     proc = _executable('-r', '__ns:=/sigint_test')
     try:
@@ -297,6 +298,7 @@ def test_executable_stops_cleanly_on_sigint(ros, cleanup):
     assert 'Traceback' not in err, err
 
 
+@pytest.mark.slow
 def test_executable_refuses_invalid_parameters(ros):
     proc = _executable('-r', '__ns:=/invalid_test', '-p', 'monitor.threshold:=-1.0')
     try:

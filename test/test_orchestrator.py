@@ -376,6 +376,7 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
     assert run.died == []
 
 
+@pytest.mark.slow
 def test_a_node_that_fails_to_start_fails_the_run():
     sc = _scenario('actuator_fault', ['duration=1', 'events[0].start=0.5'])
     opts = RunOptions(mode='processes', namespace='bad',

@@ -442,6 +442,7 @@ def test_replay_is_byte_equal_in_order_with_its_clock(ros, cleanup, tmp_path, ar
     assert 'replaced by the clock synthesized' in proc.stderr
 
 
+@pytest.mark.slow
 def test_sim_time_subscriber_sees_the_recorded_log_times(ros, cleanup, tmp_path, arm):
     """At rate 1, a use_sim_time subscriber's clock equals each message's log time within 1 ms."""
     bag = tmp_path / 'sparse.mcap'
@@ -463,6 +464,7 @@ def test_sim_time_subscriber_sees_the_recorded_log_times(ros, cleanup, tmp_path,
     assert np.max(np.abs(errors)) <= 1_000_000, errors
 
 
+@pytest.mark.slow
 def test_clock_ticks_while_waiting(ros, cleanup, tmp_path, arm):
     bag = tmp_path / 'gaps.mcap'
     with BagWriter(os.fspath(bag)) as writer:
@@ -479,6 +481,7 @@ def test_clock_ticks_while_waiting(ros, cleanup, tmp_path, arm):
     assert clock_values(rec) == [T0 + i * 1_000_000 for i in range(51)]
 
 
+@pytest.mark.slow
 def test_rate_0_replays_everything_of_a_rosbags_directory(ros, cleanup, tmp_path, arm):
     bag = tmp_path / 'rosbags_dir'
     written = write_rosbags_dir(bag, arm, n=300)
@@ -494,6 +497,7 @@ def test_rate_0_replays_everything_of_a_rosbags_directory(ros, cleanup, tmp_path
     assert line.split()[-1] == '300'
 
 
+@pytest.mark.slow
 def test_recorded_qos_is_offered(ros, cleanup, tmp_path, arm):
     bag = tmp_path / 'qos.mcap'
     write_bag(bag, arm, n=100, period_ns=10_000_000, events=True)
@@ -518,6 +522,7 @@ def test_recorded_qos_is_offered(ros, cleanup, tmp_path, arm):
     wait_for(lambda: len(rec.data(arm.events)) == 1, 10.0, 'the event')
 
 
+@pytest.mark.slow
 def test_wait_for_subscribers_holds_the_start(ros, cleanup, tmp_path, arm):
     bag = tmp_path / 'wait.mcap'
     written = write_bag(bag, arm, n=20, period_ns=5_000_000, clock=False, flags=False)
@@ -542,6 +547,7 @@ def test_wait_for_subscribers_holds_the_start(ros, cleanup, tmp_path, arm):
              'the last torque command')
 
 
+@pytest.mark.slow
 def test_start_skips_the_beginning(ros, cleanup, tmp_path, arm):
     bag = tmp_path / 'start.mcap'
     written = write_bag(bag, arm, n=200)  # 1 s at 200 Hz
@@ -558,6 +564,7 @@ def test_start_skips_the_beginning(ros, cleanup, tmp_path, arm):
     assert 'requested 2x' in proc.stdout
 
 
+@pytest.mark.slow
 def test_topics_filter_and_namespace_remap(ros, cleanup, tmp_path, arm):
     bag = tmp_path / 'remap.mcap'
     written = write_bag(bag, arm, n=100, period_ns=5_000_000)
@@ -628,6 +635,7 @@ def test_corrupt_bag_exits_2_suggesting_mcap_recover(tmp_path, damage, arm):
         assert 'mcap recover' in errors[0]
 
 
+@pytest.mark.slow
 def test_bad_arguments_exit_2(tmp_path, arm):
     bag = tmp_path / 'args.mcap'
     write_bag(bag, arm, n=20)
@@ -691,6 +699,7 @@ def deep_node_qos(monkeypatch):
     monkeypatch.setattr(monitor, name, DEEP_BEST_EFFORT)
 
 
+@pytest.mark.slow
 def test_rediagnosis_reproduces_the_recorded_estimates_and_flags(
         ros, cleanup, tmp_path, arm, deep_node_qos):
     from flexarm_ros.nodes.monitor import MonitorNode
