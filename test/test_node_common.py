@@ -103,6 +103,29 @@ def test_log_throttled_one_site_many_severities(ros):
         node.destroy_node()
 
 
+def test_callbacks_end_quietly_once_the_context_is_down():
+    # a SIGINT shuts the context down while a callback runs: its publish then raises
+    # ("publisher's context is invalid"), which is the stop, not a failure
+    import rclpy
+    from rclpy.context import Context
+    context = Context()
+    rclpy.init(context=context)
+    node = FlexarmNode('quiet_node', 'test', context=context)
+    calls = []
+
+    def failing(msg):
+        calls.append(msg)
+        raise RuntimeError('Failed to publish')
+    sub = node.create_subscription(JointState, 'quiet_in', failing, 10)
+    timer = node.create_timer(100.0, lambda: failing('tick'))
+    with pytest.raises(RuntimeError):
+        sub.callback('while running')  # a real failure still propagates
+    rclpy.shutdown(context=context)
+    assert sub.callback('while stopping') is None
+    assert timer.callback() is None
+    assert calls == ['while running', 'while stopping', 'tick']
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize('executor', [e for e in ('events', 'single') if e in NODE_EXECUTORS])
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])

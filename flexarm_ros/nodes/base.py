@@ -6,6 +6,7 @@ the suite's Fast DDS profile before it creates its first participant
 (:func:`flexarm_ros.contract.dds.use_dds_profile`).
 """
 
+import inspect
 import sys
 import time
 
@@ -18,6 +19,7 @@ from rclpy.parameter import Parameter
 from flexarm_ros.contract.dds import use_dds_profile
 from flexarm_ros.contract.diagnostics import diagnostic_array
 from flexarm_ros.contract.topics import DIAGNOSTICS_QOS, NAMESPACE, Topics
+from flexarm_ros.nodes.drain import Drained
 
 __all__ = ['FlexarmNode', 'steady_clock']
 
@@ -73,6 +75,40 @@ class FlexarmNode(Node):
         self.hardware_id = self.get_namespace().strip('/') or NAMESPACE
         self.diagnostics_publisher = self.create_publisher(
             DiagnosticArray, Topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
+
+    def _shutdown_safe(self, callback):
+        """
+        Wrap a callback so that a stop racing with it ends it quietly.
+
+        A SIGINT shuts the context down from the signal handler while a
+        callback may still be running; its next publish then raises
+        (``publisher's context is invalid``) and the executor would log that as
+        a failed callback. Once the context is down, such an exception is the
+        stop, not a failure; while it is up, every exception goes on.
+        """
+        if isinstance(callback, Drained) or inspect.iscoroutinefunction(callback):
+            return callback  # never dispatched / awaited by the executor: kept as they are
+        context = self.context
+
+        def wrapper(*args):
+            try:
+                return callback(*args)
+            except Exception:  # noqa: B902 - re-raised unless the node is stopping
+                if context.ok():
+                    raise
+                return None
+        wrapper.__wrapped__ = callback
+        return wrapper
+
+    def create_subscription(self, msg_type, topic, callback, qos_profile, **kwargs):
+        """Create a subscription whose callback ends quietly on a stop (see ``_shutdown_safe``)."""
+        return super().create_subscription(msg_type, topic, self._shutdown_safe(callback),
+                                           qos_profile, **kwargs)
+
+    def create_timer(self, timer_period_sec, callback, *args, **kwargs):
+        """Create a timer whose callback ends quietly on a stop (see ``_shutdown_safe``)."""
+        return super().create_timer(timer_period_sec, self._shutdown_safe(callback), *args,
+                                    **kwargs)
 
     def log_throttled(self, level, message, period=1.0):
         """
