@@ -26,6 +26,10 @@ install_requires = [
     'PyYAML>=6,<7',
     'matplotlib>=3.7,<4',
     'mcap>=1.1,<2',
+    # detector campaigns (flexarm-campaign): the spec's validation, the cluster, the tables
+    'pydantic>=2.6,<3',
+    'dask[distributed]>=2024.8',
+    'pyarrow>=15',
 ]
 if os.environ.get('FLEXARM_NO_ROS_WHEELS') != '1':
     install_requires += ROS_WHEELS
@@ -61,6 +65,8 @@ setup(
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/config/scenarios',
          sorted(glob('config/scenarios/*.yaml'))),
+        ('share/' + package_name + '/config/campaigns',
+         sorted(glob('config/campaigns/*.yaml'))),
     ],
     python_requires='>=3.10',
     install_requires=install_requires,
@@ -77,6 +83,7 @@ setup(
             'flexarm-replay = flexarm_ros.cli.replay:main',
             'flexarm-analyze = flexarm_ros.cli.analyze:main',
             'flexarm-plot = flexarm_ros.cli.plot:main',
+            'flexarm-campaign = flexarm_ros.cli.campaign:main',
             'plant = flexarm_ros.nodes.entry:plant',
             'observer = flexarm_ros.nodes.entry:observer',
             'controller = flexarm_ros.nodes.entry:controller',

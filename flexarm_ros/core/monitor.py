@@ -21,6 +21,7 @@ __all__ = [
     'FLAG_NAMES',
     'Monitor',
     'NOT_ACTIVE',
+    'flag_series',
     'monitor_epsilon',
     'monitor_update',
 ]
@@ -65,6 +66,28 @@ def monitor_update(state, eps, t, threshold, dwell):
         state[1] = np.nan
         return target
     return flag
+
+
+@njit
+def flag_series(t, eps, threshold, dwell):
+    """
+    Compute the flag of every sample of an epsilon series from flag 1 (int8).
+
+    The same :func:`monitor_update` the loop runs, so that a run's flag is
+    re-derived exactly for other (threshold, dwell) settings; a NaN sample
+    leaves the state as it is (the flag holds).
+    """
+    n = t.shape[0]
+    out = np.empty(n, dtype=np.int8)
+    state = np.empty(2)
+    state[0] = NOT_ACTIVE
+    state[1] = np.nan
+    for k in range(n):
+        if np.isnan(eps[k]):
+            out[k] = int(state[0])
+        else:
+            out[k] = monitor_update(state, eps[k], t[k], threshold, dwell)
+    return out
 
 
 class Monitor:

@@ -793,6 +793,7 @@ class Scenario:
     sensors: SensorConfig = SensorConfig()
     events: tuple = ()
     source: str = '<dict>'
+    plant_model_values: typing.Optional[typing.Mapping] = None
     model: typing.Any = field(init=False, repr=False)
 
     def __post_init__(self):
@@ -803,6 +804,16 @@ class Scenario:
         object.__setattr__(self, 'model_values', types.MappingProxyType(values))
         object.__setattr__(self, 'events', tuple(self.events))
         object.__setattr__(self, 'model', model_params(values))
+        if self.plant_model_values is not None:
+            plant = {k: float(v) for k, v in dict(self.plant_model_values).items()}
+            object.__setattr__(self, 'plant_model_values', types.MappingProxyType(plant))
+
+    @property
+    def plant_model(self):
+        """The plant's model: :attr:`plant_model_values` if set, else :attr:`model`."""
+        if self.plant_model_values is None:
+            return self.model
+        return model_params(dict(self.plant_model_values))
 
     def __eq__(self, other):
         """Equal when every setting is equal (``source`` is ignored)."""
@@ -815,13 +826,18 @@ class Scenario:
                 and dict(self.model_values) == dict(other.model_values)
                 and self.controller == other.controller and self.observer == other.observer
                 and self.monitor == other.monitor and self.sensors == other.sensors
-                and self.events == other.events)
+                and self.events == other.events
+                and (None if self.plant_model_values is None else dict(self.plant_model_values))
+                == (None if other.plant_model_values is None
+                    else dict(other.plant_model_values)))
 
     __hash__ = None
 
     def __reduce__(self):
         """Pickle through the init fields (the model mapping is read-only, not picklable)."""
-        args = tuple(dict(getattr(self, f.name)) if f.name == 'model_values'
+        args = tuple(dict(getattr(self, f.name))
+                     if f.name in ('model_values', 'plant_model_values')
+                     and getattr(self, f.name) is not None
                      else getattr(self, f.name)
                      for f in dataclasses.fields(self) if f.init)
         return (type(self), args)
@@ -866,6 +882,8 @@ class Scenario:
             'monitor': self.monitor.to_dict(),
             'sensors': self.sensors.to_dict(),
             'events': [e.to_dict() for e in self.events],
+            **({} if self.plant_model_values is None
+               else {'plant_model': dict(self.plant_model_values)}),
         }
 
     def with_overrides(self, overrides=None, **kwargs):
@@ -980,7 +998,7 @@ def _format_path(parts):
 
 _TOP_KEYS = ('name', 'description', 'duration', 'dt', 'initial_state',
              'observer_initial_state', 'model', 'controller', 'observer', 'monitor',
-             'sensors', 'events')
+             'sensors', 'events', 'plant_model')
 
 
 def _model_values(data, defaults):
@@ -999,6 +1017,45 @@ def _model_values(data, defaults):
         model_params(values)
     except ParameterError as exc:
         msg = str(exc)
+        raise ScenarioError(msg, msg.split(':', 1)[0]) from None
+    return {k: float(v) for k, v in values.items()}
+
+
+def _plant_model_values(data, model_values):
+    """
+    Resolve the ``plant_model`` section: the plant's own model (model mismatch), or None.
+
+    Each key of :data:`params.MODEL_KEYS` takes an absolute value or a change
+    relative to the nominal model (the ``model`` section), written
+    ``'+5 %'`` / ``'-3%'``; keys not given are the nominal ones. The
+    observer and the controller keep the nominal model.
+    """
+    if 'plant_model' not in data or data['plant_model'] is None:
+        return None
+    given = _mapping(data['plant_model'], 'plant_model')
+    values = dict(model_values)
+    for name, val in given.items():
+        key = _join('plant_model', _short_key(str(name), 40))
+        if name not in MODEL_KEYS:
+            raise _fail(key, f"unknown key (allowed: {', '.join(MODEL_KEYS)})")
+        if isinstance(val, str) and val.strip().endswith('%'):
+            text = val.strip()[:-1].strip()
+            try:
+                rel = float(text)
+            except ValueError:
+                raise _fail(key, f'expected a number or a relative change like "+5 %", got '
+                                 f'{excerpt(val)}') from None
+            if not (math.isfinite(rel) and rel > -100.0):
+                raise _fail(key, f'relative change must be finite and > -100 %, got '
+                                 f'{excerpt(val)}')
+            values[name] = model_values[name] * (1.0 + rel / 100.0)
+        else:
+            values[name] = parse_number(val, key)
+    try:
+        model_params(values)
+    except ParameterError as exc:
+        text = str(exc)
+        msg = 'plant_model.' + (text[len('model.'):] if text.startswith('model.') else text)
         raise ScenarioError(msg, msg.split(':', 1)[0]) from None
     return {k: float(v) for k, v in values.items()}
 
@@ -1023,6 +1080,7 @@ def _build(data, defaults):
     xhat0 = _numbers(data.get('observer_initial_state', [0.0] * 8),
                      'observer_initial_state', 8)
     model_values = _model_values(data, defaults)
+    plant_model_values = _plant_model_values(data, model_values)
 
     ctrl = _section(data, 'controller', ('kp', 'kd', 'reference'),
                     _with_reference_default(defaults))
@@ -1047,7 +1105,8 @@ def _build(data, defaults):
     events = _events(data.get('events', []), duration)
     return {'name': name, 'description': description, 'duration': duration, 'dt': dt,
             'x0': x0, 'xhat0': xhat0, 'model_values': model_values, 'controller': controller,
-            'observer': observer, 'monitor': monitor, 'sensors': sensors, 'events': events}
+            'observer': observer, 'monitor': monitor, 'sensors': sensors, 'events': events,
+            'plant_model_values': plant_model_values}
 
 
 def _with_reference_default(defaults):

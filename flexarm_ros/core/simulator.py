@@ -168,14 +168,16 @@ def check_series_memory(n, dt, what='the run'):
 @njit
 def run_loop(k0, k1, dt, x, xh, mon, faults, collisions, noise, cpr, torque_limit,
              integrator, ref_kind, ref_coef, ref_times, ref_points, kp, kd, field, gamma,
-             eta, sigma, threshold, dwell, p, out_t, out_x, out_xh, out_y, out_u,
+             eta, sigma, threshold, dwell, p, pp, out_t, out_x, out_xh, out_y, out_u,
              out_um, out_ue, out_ref, out_eps, out_flag, out_lam, out_dls):
     """
     Run steps ``k0 <= k < k1``; returns ``(x, xhat, k_stop)``, ``k_stop = k1`` on success.
 
     ``x``, ``xh`` are the states at ``t_k0`` (not modified); ``mon`` and
     ``faults`` are updated in place; ``noise[k - k0]`` is the tip-sensor noise
-    of sample ``k``. The steps are those of the public kernels
+    of sample ``k``. ``p`` is the model of the observer and the controller,
+    ``pp`` the plant's (the same for a run without model mismatch). The steps
+    are those of the public kernels
     (:func:`~flexarm_ros.core.plant.plant_step`,
     :func:`~flexarm_ros.core.observer.observer_step`, ...) in their
     allocation-free form, with all work arrays made once per call.
@@ -195,13 +197,13 @@ def run_loop(k0, k1, dt, x, xh, mon, faults, collisions, noise, cpr, torque_limi
     u_ext = np.empty(2)
     for k in range(k0, k1):
         t = k * dt
-        _sense_into(x, noise[k - k0], cpr, p, y)
+        _sense_into(x, noise[k - k0], cpr, pp, y)
         _clamped_angles_into(xh, p, thc_hat)
         _reference_eval_into(t, ref_kind, ref_coef, ref_times, ref_points, ref)
         _pd_law_into(thc_hat, ref, kp, kd, u)
         eps = monitor_epsilon(y, thc_hat)
         flag = monitor_update(mon, eps, t, threshold, dwell)
-        _plant_step_into(x, u, t, dt, faults, collisions, torque_limit, integrator, p, plant_ws,
+        _plant_step_into(x, u, t, dt, faults, collisions, torque_limit, integrator, pp, plant_ws,
                          xn, u_motor, u_ext)
         lam, dls = _observer_step_ws(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p,
                                      obs_ws, xhn)
@@ -248,13 +250,17 @@ class Simulation:
     perturbations : PerturbationSet
     integrator : {'rk4', 'euler'}
     name : str
+    plant_params : FlexarmParams, optional
+        The plant's own model (model mismatch); ``params`` stays the model
+        of the observer and the controller. Default: ``params``.
 
     """
 
     def __init__(self, params, x0, xhat0=None, duration=40.0, dt=1e-3, controller=None,
                  observer=None, monitor=None, sensors=None, perturbations=None,
-                 integrator='rk4', name='run'):
+                 integrator='rk4', name='run', plant_params=None):
         self.p = params
+        self.plant_params = params if plant_params is None else plant_params
         self.x0 = np.asarray(x0, dtype=float).reshape(8)
         self.xhat0 = np.zeros(8) if xhat0 is None else np.asarray(xhat0, float).reshape(8)
         self.dt = float(dt)
@@ -294,7 +300,9 @@ class Simulation:
         sensors.profile = sc.profile
         return cls(scenario.model, scenario.x0, scenario.xhat0, scenario.duration, scenario.dt,
                    controller, observer, monitor, sensors,
-                   perturbations_from_events(scenario.events), integrator, scenario.name)
+                   perturbations_from_events(scenario.events), integrator, scenario.name,
+                   plant_params=(None if scenario.plant_model_values is None
+                                 else scenario.plant_model))
 
     def check_memory(self):
         """
@@ -365,7 +373,8 @@ class Simulation:
                 INTEGRATORS[self.integrator], *args_ref, self.controller.kp,
                 self.controller.kd, FIELDS[obs['field']], np.asarray(obs['gamma'], float),
                 float(obs['eta']), float(obs['sigma']), self.monitor.threshold,
-                self.monitor.dwell, self.p, series['t'], series['x'], series['xhat'],
+                self.monitor.dwell, self.p, self.plant_params, series['t'], series['x'],
+                series['xhat'],
                 series['y'], series['u'], series['u_motor'], series['u_ext'], series['ref'],
                 series['epsilon'], series['flag'], series['lambda_min'], series['dls'])
             if k_stop < k1:
