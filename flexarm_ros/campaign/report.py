@@ -156,10 +156,12 @@ def _plot_roc(points, path_base, setting):
     import matplotlib.pyplot as plt
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for dwell in sorted({p['dwell'] for p in points}):
-        pts = sorted((p for p in points if p['dwell'] == dwell),
-                     key=lambda p: p['false_alarms_per_hour'])
+        # a curve per dwell, in threshold order (the flag's dynamics make the false-alarm
+        # rate not monotonic in the threshold: the points are joined as they are set)
+        pts = sorted((p for p in points if p['dwell'] == dwell), key=lambda p: p['threshold'])
         ax.plot([p['false_alarms_per_hour'] for p in pts], [p['detection_rate'] for p in pts],
-                marker='o', ms=3, label=f'dwell {dwell:g} s')
+                marker='o', ms=3, label=f'dwell {dwell:g} s (thresholds '
+                f"{pts[0]['threshold']:g}..{pts[-1]['threshold']:g})")
     paper = [p for p in points if (p['threshold'], p['dwell']) == setting]
     for p in paper:
         lo, hi = p['detection_rate_ci']
@@ -215,7 +217,7 @@ def _fmt(value, spec='.3g'):
 def _describe(row):
     if row['kind'] == 'collision':
         return (f"collision link {row['link']} at {row['position']:.2f}, "
-                f"|F| {row['size']:.2f} N, {row['event_end'] - row['event_start']:.2f} s")
+                f"force {row['size']:.2f} N, {row['event_end'] - row['event_start']:.2f} s")
     if row['kind'] == 'none':
         return 'nominal'
     extra = {'efficiency': f" {row['efficiency']:.2f}", 'bias': f" {row['bias']:+.2f} N m"}
@@ -283,7 +285,7 @@ def write_report(out_dir, setting=PAPER_SETTING):
                                    dwell=setting[1])
             _write_text(path, yaml.safe_dump(data, sort_keys=False))
             lines.append(f"| {r['run_id']} | {_describe(r)} | {_fmt(r['detection_delay'])} | "
-                         f"{r['false_alarms']} | `flexarm-sim {os.path.relpath(path)}` |")
+                         f"{r['false_alarms']} | `flexarm-sim {path}` |")
         lines.append('')
     _write_text(os.path.join(rep, 'report.md'), '\n'.join(lines) + '\n')
     with open(os.path.join(rep, 'roc.json'), 'w', encoding='utf-8') as fh:
