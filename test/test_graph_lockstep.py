@@ -33,7 +33,9 @@ from flexarm_ros.nodes.plant import PlantNode
 # `duration=2.0` alone fails validation (the fault starts at 12 s): move it to 1 s.
 OVERRIDES = ['duration=2.0', 'events[0].start=1.0', 'monitor.dwell=0.2']
 SHORT = ['duration=0.5', 'events[0].start=0.25', 'monitor.dwell=0.1']
-ARM2 = ['initial_state=[0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]', 'monitor.threshold=0.02']
+ARM2 = ['initial_state=[0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]', 'monitor.threshold=0.02',
+        # model mismatch: the second arm's plant is not its observer's model
+        'plant_model={J1: "+5 %", f2: "-4 %"}']
 
 
 def offline(scenario):
@@ -215,6 +217,10 @@ def test_two_namespaced_graphs_do_not_cross_talk(ros, cleanup, tmp_path, record_
     for ns, graph in graphs.items():
         assert graph.plant.get_namespace() == f'/{ns}'
         assert graph.plant.get_parameter('initial_state').value == list(scenarios[ns].x0)
+        sc = scenarios[ns]
+        plant_j1 = sc.plant_model_values['J1'] if sc.plant_model_values else sc.model.J1
+        assert graph.plant.get_parameter('model.J1').value == plant_j1
+        assert graph.nodes['observer'].get_parameter('model.J1').value == sc.model.J1
     for graph in graphs.values():
         graph.wait_done(ros)
     for ns, graph in graphs.items():

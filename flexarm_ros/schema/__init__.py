@@ -183,7 +183,9 @@ def scenario_parameters(scenario, clock_mode='lockstep', integrator='rk4'):
     -------
     dict
         ``{node_name: {parameter: value}}`` for the nodes of :data:`NODE_NAMES`:
-        every setting with a ``scenario`` source, plain Python values.
+        every setting with a ``scenario`` source, plain Python values. With a
+        ``plant_model`` (model mismatch) the plant's ``model.*`` are the
+        plant's model; the observer and the controller keep the nominal one.
 
     """
     run = {'clock_mode': clock_mode, 'integrator': integrator}
@@ -197,4 +199,8 @@ def scenario_parameters(scenario, clock_mode='lockstep', integrator='rk4'):
         for node in item.nodes:
             if node in out:
                 out[node][item.name] = param_value(item, value)
+    plant_model = getattr(scenario, 'plant_model_values', None)
+    if plant_model is not None:  # model mismatch: the plant alone gets its own model
+        for key, value in plant_model.items():
+            out['plant'][f'model.{key}'] = float(value)
     return out
