@@ -33,7 +33,7 @@ install_requires = [
     # detector campaigns (flexarm-campaign): the spec's validation, the cluster, the
     # tables, the report's confidence intervals
     'pydantic>=2.6,<3',
-    'dask[distributed]>=2024.8',
+    'distributed>=2024.8',  # Dask distributed (brings dask)
     'pyarrow>=15',
     'scipy>=1.11,<2',
 ]

@@ -28,6 +28,11 @@ RUNTIME = {
     'mcap': ('mcap', 'python3-mcap-pip'),
     'lz4': ('lz4', 'python3-lz4-pip'),
     'zstandard': ('zstandard', 'python3-zstandard-pip'),
+    # detector campaigns: the spec, the cluster (Dask distributed), the tables, the intervals
+    'pydantic': ('pydantic', 'python3-pydantic'),
+    'distributed': ('distributed', 'python3-distributed-pip'),
+    'pyarrow': ('pyarrow', 'python3-pyarrow-pip'),
+    'scipy': ('scipy', 'python3-scipy'),
     # ROS: pip gets them from the Jazzy wheels, rosdep by package name
     'rclpy': ('ros-jazzy-rclpy', 'rclpy'),
     'ament_index_python': ('ros-jazzy-rclpy', 'ament_index_python'),
