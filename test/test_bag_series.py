@@ -122,10 +122,12 @@ def test_topics_types_qos_and_counts(run):
     assert topics['/clock'].qos_profiles[0].depth == CLOCK_QOS.depth
     assert topics[f'{NS}/sim/events'].qos_profiles[0].durability == EVENTS_QOS.durability
     assert len(topics['/diagnostics'].qos_profiles) == 4
-    per_step = [t for t in expected if t not in ('/diagnostics', f'{NS}/sim/events')]
+    per_step = [t for t in expected
+                if t not in ('/diagnostics', f'{NS}/sim/events', f'{NS}/markers')]
     for topic in per_step:
         assert topics[topic].message_count == N, topic
     assert topics[f'{NS}/sim/events'].message_count == 1
+    assert topics[f'{NS}/markers'].message_count == 30 * DURATION  # 30 per second of sim time
 
 
 def test_messages_are_the_nodes_messages(run):

@@ -19,7 +19,10 @@ the lockstep graph publishes: ``/clock``, ``sim/state``, ``encoders``,
 ``tip_deflection``, ``tip_deflection/stamped`` (plant); ``estimated_encoders``,
 ``estimated_state`` (observer); ``torque_command``, ``reference``
 (controller); ``monitor/epsilon``, ``monitor/flag``, ``monitor/stamped``
-(monitor); ``sim/applied_torque`` (plant, after the step). ``/diagnostics``
+(monitor); ``markers`` (the markers node: the arm at ``x_k``, ``xhat_k``,
+``ref_k`` and the flag, :mod:`flexarm_ros.contract.markers`, for the first
+sample of each period of ``markers_rate`` per second, 30 by default);
+``sim/applied_torque`` (plant, after the step). ``/diagnostics``
 carries the statuses the nodes publish: plant, observer and controller once
 per second of sim time, the monitor once per second and at every flag
 change, and the plant's ``run complete`` after the last step. The scenario's
@@ -47,11 +50,13 @@ from flexarm_ros.contract.codec import (
 from flexarm_ros.contract.diagnostics import (
     controller_status, diagnostic_array, FLAG_STATUS, hardware_id, monitor_status,
     observer_status, plant_status, status_name)
+from flexarm_ros.contract.markers import marker_array, MARKERS_RATE
 from flexarm_ros.contract.messages import joint_state
 from flexarm_ros.contract.stamps import ns_from_stamp, stamp_from_ns, stamp_ns
 from flexarm_ros.contract.topics import (
     full_topic, JOINTS, LAYOUTS, MONITOR_STAMPED_NAMES, NAMESPACE, normalize_namespace,
     STATE_NAMES, TIP_NAME, TOPICS, Topics)
+from flexarm_ros.core.geometry import arm_scene, sample_due
 from flexarm_ros.core.model import clamped_angles
 
 __all__ = [
@@ -133,13 +138,19 @@ def _check_series(series, n=None):
     return n
 
 
+def _check_rate(rate):
+    if not isinstance(rate, (int, float)) or not 0.0 < rate < float('inf'):
+        raise ValueError(f'markers_rate: expected a finite rate > 0 [1/s], got {rate!r}')
+
+
 def scheduled_events(scenario):
     """Return the ``sim/events`` payloads (dicts) of a scenario's events (a schedule at 0)."""
     return [dict(ev.to_dict(), source='scenario', action='schedule', time=0.0)
             for ev in scenario.events]
 
 
-def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=False):
+def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=False,
+                 markers_rate=MARKERS_RATE):
     """
     Yield the messages of the node graph for an offline run, in time order.
 
@@ -159,6 +170,8 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
         Yield the per-sample messages (JointState, Float64, UInt8, Clock) as
         their CDR bytes, encoded without rclpy (:func:`encoders`), the others
         as messages: what :func:`write_sim_bag` writes.
+    markers_rate : float
+        ``markers`` per second of sim time (> 0).
 
     Yields
     ------
@@ -177,6 +190,7 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
     """
     ns = normalize_namespace(namespace)
     n = _check_series(series)
+    _check_rate(markers_rate)
     dt = float(scenario.dt)
     p = scenario.model
     topic = {name: full_topic(name, ns) for name in SIM_TOPICS}
@@ -206,7 +220,9 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
     for event in scheduled_events(scenario):
         yield topic[Topics.EVENTS], String(data=json.dumps(event)), 0
 
-    last_flag = None
+    events = list(scenario.events)
+    force_ids = [i for i, ev in enumerate(events) if hasattr(ev, 'link')]
+    last_flag = last_bucket = None
     for k in range(n):
         ns_k = stamp_ns(k, dt)
         stamp = stamp_from_ns(ns_k)
@@ -250,6 +266,13 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
             yield topic[Topics.DIAGNOSTICS], _status(
                 ns, 'monitor', level, message, monitor_status(
                     flag, float(eps[k]), threshold, dwell, k + 1, 0), stamp), ns_k
+        # markers: the first sample of each of their periods
+        due, bucket = sample_due(ns_k, last_bucket, markers_rate)
+        if due:
+            last_bucket = bucket
+            t_k = ns_k / _NS_PER_S
+            scene = arm_scene(t_k, x[k], p, xhat[k], ref[k], flag, events)
+            yield topic[Topics.MARKERS], marker_array(scene, stamp, t_k, force_ids), ns_k
         # plant: the step k -> k+1 under u_k
         yield topic[Topics.APPLIED_TORQUE], js(stamp, JOINTS, effort=applied[k]), ns_k
     if n and n >= scenario.n_steps:
@@ -301,7 +324,7 @@ def encoders():
 
 def write_sim_bag(path, scenario, series, namespace=NAMESPACE, compression='zstd',
                   chunk_size=DEFAULT_CHUNK_SIZE, overwrite=False, metadata=None,
-                  wall_time=None):
+                  wall_time=None, markers_rate=MARKERS_RATE):
     """
     Write the node graph's messages of an offline run to an MCAP bag.
 
@@ -327,6 +350,8 @@ def write_sim_bag(path, scenario, series, namespace=NAMESPACE, compression='zstd
         More entries of the ``flexarm`` metadata record (e.g. ``integrator``).
     wall_time : float, optional
         Wall time of the run [s] (see :func:`sim_messages`).
+    markers_rate : float
+        ``markers`` per second of sim time (see :func:`sim_messages`).
 
     Returns
     -------
@@ -343,6 +368,7 @@ def write_sim_bag(path, scenario, series, namespace=NAMESPACE, compression='zstd
     """
     ns = normalize_namespace(namespace)
     _check_series(series)
+    _check_rate(markers_rate)
     if isinstance(path, BagWriter):
         writer = path
     else:
@@ -355,7 +381,8 @@ def write_sim_bag(path, scenario, series, namespace=NAMESPACE, compression='zstd
         writer.add_metadata(METADATA_NAME, record)
         for topic, (type_name, qos) in sim_topics(ns).items():
             writer.add_topic(topic, type_name, qos)
-        for topic, msg, log_ns in sim_messages(scenario, series, ns, wall_time, encoded=True):
+        for topic, msg, log_ns in sim_messages(scenario, series, ns, wall_time, encoded=True,
+                                               markers_rate=markers_rate):
             if isinstance(msg, bytes):
                 writer.write(topic, msg, log_ns)
             else:

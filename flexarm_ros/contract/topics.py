@@ -25,6 +25,7 @@ __all__ = [
     'EVENTS_QOS',
     'JOINTS',
     'LAYOUTS',
+    'MARKERS_QOS',
     'MONITOR_STAMPED_NAMES',
     'NAMESPACE',
     'SENSOR_QOS',
@@ -68,6 +69,9 @@ class Topics:
     #: epsilon and flag with the stamp of the sample they answer (JointState,
     #: names ``epsilon``, ``flag``; position = [epsilon, flag]).
     MONITOR_STAMPED = 'monitor/stamped'
+    #: The arm drawn for Foxglove and RViz (``visualization_msgs/MarkerArray``,
+    #: :mod:`flexarm_ros.contract.markers`).
+    MARKERS = 'markers'
     CLOCK = '/clock'
     DIAGNOSTICS = '/diagnostics'
 
@@ -99,6 +103,11 @@ COMMAND_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                              durability=DurabilityPolicy.VOLATILE)
 #: ``/diagnostics``: reliable, keep last 10 (the usual diagnostics profile).
 DIAGNOSTICS_QOS = COMMAND_QOS
+#: ``markers``: reliable, keep last 10. A reliable writer serves reliable
+#: readers (RViz's marker displays default to reliable) and best-effort ones
+#: (Foxglove bridge); keep last: a viewer that lags gets the newest drawings,
+#: and the writer never waits for it.
+MARKERS_QOS = COMMAND_QOS
 #: ``sim/events``: reliable, transient local (late joiners get the history), keep last 1000.
 EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
@@ -160,6 +169,8 @@ TOPICS = collections.OrderedDict((spec.name, spec) for spec in (
     _spec(Topics.MONITOR_STAMPED, _JS, COMMAND_PUB_QOS, ('monitor',)),
     _spec(Topics.APPLIED_TORQUE, _JS, COMMAND_PUB_QOS, ('plant',)),
     _spec(Topics.EVENTS, 'std_msgs/msg/String', EVENTS_QOS, ('plant', 'injector'), False),
+    _spec(Topics.MARKERS, 'visualization_msgs/msg/MarkerArray', MARKERS_QOS, ('markers',),
+          False),
     _spec(Topics.DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS,
           ('plant', 'observer', 'controller', 'monitor', 'injector', 'recorder')),
 ))
