@@ -49,6 +49,8 @@ extras_require = {
         # property-based tests of the scenario loader
         'hypothesis>=6,<7',
     ],
+    # MP4 animations (flexarm-plot --animate run.mp4): ffmpeg from a Python package
+    'video': ['imageio-ffmpeg>=0.4,<1'],
 }
 
 setup(
@@ -61,6 +63,7 @@ setup(
         ('share/' + package_name + '/config', sorted(glob('config/*.yaml'))),
         ('share/' + package_name + '/config/scenarios',
          sorted(glob('config/scenarios/*.yaml'))),
+        ('share/' + package_name + '/config/foxglove', sorted(glob('config/foxglove/*.json'))),
     ],
     python_requires='>=3.10',
     install_requires=install_requires,
@@ -83,6 +86,7 @@ setup(
             'monitor = flexarm_ros.nodes.entry:monitor',
             'injector = flexarm_ros.nodes.entry:injector',
             'recorder = flexarm_ros.nodes.entry:recorder',
+            'markers = flexarm_ros.nodes.entry:markers',
         ],
     },
 )

@@ -5,6 +5,7 @@ Examples::
 
     flexarm-plot run.mcap --out figs/
     flexarm-plot rosbag2_dir/ --out figs/ --name fault --formats png
+    flexarm-plot run.mcap --animate run.gif --start 9 --end 14 --fps 15 --speed 0.5
 
 Reads the bag (a ``.mcap`` file or a rosbag2 directory) with
 :func:`~flexarm_ros.bag.series.series_from_bag` and writes, with
@@ -14,6 +15,14 @@ estimated), ``outputs`` (Fig. 3), ``monitor`` (Figs. 4, 6, 8: epsilon with
 its threshold and the flag) and ``torques`` (Figs. 5, 7), with the event
 windows of ``sim/events`` shaded. A figure whose topics are all missing from
 the bag is skipped with a note; lines whose topics are missing are left out.
+
+``--animate FILE`` (``.gif``, or ``.mp4`` with the ``imageio-ffmpeg``
+package) writes instead, or as well with ``--out``, an animation of the arm,
+true and estimated, beside epsilon and the flag
+(:func:`~flexarm_ros.animation.animate_run`), for ``--start`` to ``--end``
+of the run at ``--fps`` frames per second, ``--speed`` seconds of the run
+per second, with a progress bar on stderr. It needs ``sim/state``,
+``estimated_state`` and the monitor's outputs in the bag.
 
 Exit status: 0 on success (also when some figures were skipped), 2 on a bad
 bag or bad arguments (``flexarm-plot: error: <message>``), 1 when a file could
@@ -50,7 +59,7 @@ def build_parser():
         description="Write the paper's figures (states, outputs, monitor, torques) of a "
                     'Flexarm recording (MCAP file or rosbag2 directory).')
     parser.add_argument('bag', help='a .mcap file or a rosbag2 directory')
-    parser.add_argument('--out', required=True, metavar='DIR',
+    parser.add_argument('--out', metavar='DIR',
                         help='directory of the figures (created if missing)')
     parser.add_argument('--name', metavar='NAME',
                         help="file name prefix (default: the recorded scenario's name, else "
@@ -62,6 +71,19 @@ def build_parser():
     parser.add_argument('--allow-truncated', action='store_true',
                         help='read a bag cut off without its summary up to the cut')
     parser.add_argument('--quiet', action='store_true', help='no notes on stderr')
+    anim = parser.add_argument_group('animation')
+    anim.add_argument('--animate', metavar='FILE',
+                      help='write an animation of the arm and the monitor (.gif, or .mp4 '
+                           'with imageio-ffmpeg)')
+    anim.add_argument('--fps', type=float, default=25.0,
+                      help='animation frames per second (default: %(default)s)')
+    anim.add_argument('--speed', type=float, default=1.0,
+                      help='seconds of the run per second of animation (default: %(default)s)')
+    anim.add_argument('--start', type=float, help='start of the animated window [s]')
+    anim.add_argument('--end', type=float, help='end of the animated window [s]')
+    anim.add_argument('--dpi', type=int, default=80,
+                      help='animation pixels per inch; frames are 8 x 4 inches '
+                           '(default: %(default)s)')
     return parser
 
 
@@ -99,10 +121,7 @@ def plot_recording(recording, out_dir, name=None, formats=('png', 'svg')):
     if name is None:
         name = scenario.name if scenario is not None else os.path.splitext(
             os.path.basename(os.path.normpath(rec.path)))[0]
-    if scenario is not None:
-        threshold, model = scenario.monitor.threshold, scenario.model
-    else:
-        threshold, model = float(load_config()['monitor']['threshold']), model_params()
+    threshold, model = _settings(rec)
     series = dict(rec.series)
     if 'xhat' in series:
         series['yhat'] = np.asarray(series['xhat'])[:, :4] @ np.asarray(output_matrix(model)).T
@@ -143,6 +162,9 @@ def main(argv=None):
         args = parser.parse_args(argv)
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else 2
+    if args.out is None and args.animate is None:
+        _error('expected --out DIR, --animate FILE or both')
+        return 2
     formats = tuple(f.strip().lower() for f in args.formats.split(',') if f.strip())
     if not formats:
         _error(f'--formats: expected a comma-separated list, got {args.formats!r}')
@@ -153,7 +175,7 @@ def main(argv=None):
         _error(f'--formats: unknown format {unknown[0]!r} (expected some of '
                f"{', '.join(sorted(supported))})")
         return 2
-    if os.path.exists(args.out) and not os.path.isdir(args.out):
+    if args.out is not None and os.path.exists(args.out) and not os.path.isdir(args.out):
         _error(f'--out: {args.out!r} exists and is not a directory')
         return 2
     if args.name is not None and (not args.name.strip() or os.sep in args.name):
@@ -178,6 +200,10 @@ def main(argv=None):
         return 2
     for text in recording.notes:
         note(text)
+    if args.animate is not None:
+        status = _animate(recording, args, note)
+        if status or args.out is None:
+            return status
     try:
         paths, skipped = plot_recording(recording, args.out, args.name, formats)
     except ValueError as exc:
@@ -193,6 +219,45 @@ def main(argv=None):
     note(f'wrote {len(paths)} files to {args.out}')
     for path in paths:
         sys.stdout.write(path + '\n')
+    return 0
+
+
+def _settings(recording):
+    scenario = recording.scenario
+    if scenario is not None:
+        return scenario.monitor.threshold, scenario.model
+    return float(load_config()['monitor']['threshold']), model_params()
+
+
+def _animate(recording, args, note):
+    """Write the animation of ``--animate``; return the exit status."""
+    from flexarm_ros.animation import animate_run, AnimationError
+    from flexarm_ros.cli.output import write_atomic
+    threshold, model = _settings(recording)
+    show = None if args.quiet or not sys.stderr.isatty() else sys.stderr
+
+    def progress(fraction):
+        if show is not None:
+            bar = int(round(30 * fraction))
+            show.write(f'\r{PROG}: [{"#" * bar}{"." * (30 - bar)}] {100 * fraction:5.1f} %')
+            show.flush()
+
+    frames = []
+    try:
+        write_atomic(args.animate, lambda tmp: frames.append(animate_run(
+            recording.series, recording.events, tmp, model, threshold, args.fps, args.speed,
+            args.start, args.end, args.dpi, progress)))
+    except AnimationError as exc:
+        _error(f'--animate: {exc}')
+        return 2
+    except OSError as exc:
+        _error(f'cannot write the animation: {exc}')
+        return 1
+    finally:
+        if show is not None:
+            show.write('\n')
+    note(f'wrote {frames[0]} frames to {args.animate}')
+    sys.stdout.write(args.animate + '\n')
     return 0
 
 

@@ -46,7 +46,7 @@ FLAG_COLORS = {
 }
 _UNKNOWN_FLAG = (0.55, 0.55, 0.55, 1.0)
 #: Length of a drawn force per newton [m/N] (the arrow ends at its point of application).
-FORCE_SCALE = 0.1
+FORCE_SCALE = 0.2
 
 #: What is drawn at one sample (see :func:`arm_scene`).
 ArmScene = collections.namedtuple('ArmScene', 'true estimate reference forces flag color')
