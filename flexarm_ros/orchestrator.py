@@ -135,7 +135,7 @@ RECORDER = 'recorder'
 #: loop (plant -> observer -> controller) has a deadline every sample in
 #: realtime, the monitor, the injector and the recorder only have to keep up
 #: on average (deep input histories), so under CPU contention they yield.
-NICENESS = {'monitor': 5, 'injector': 10, RECORDER: 10}
+NICENESS = {'monitor': 5, 'injector': 10, RECORDER: 10, 'markers': 10}
 #: Wall time the recorder gets after SIGINT to drain its queue and close the file [s].
 _RECORDER_STOP = 30.0
 #: In process, at the stop: the recorder takes messages until its count rests this long [s],
@@ -417,6 +417,9 @@ class RunOptions:
     record_params : dict
         Recorder parameters merged over the orchestrator's (``compression``,
         ``chunk_size``, ``queue_size``...).
+    markers : bool
+        Start the ``markers`` node (:mod:`flexarm_ros.nodes.markers`, the
+        arm for Foxglove and RViz) with the scenario's model.
 
     """
 
@@ -436,6 +439,7 @@ class RunOptions:
     record: object = None
     record_overwrite: bool = False
     record_params: dict = dataclasses.field(default_factory=dict)
+    markers: bool = True
 
     def check(self):
         """Raise ``ValueError`` on an invalid option."""
@@ -1099,6 +1103,8 @@ class GraphRun:
         plant['autostart'] = False
         plant['start_delay'] = max(float(plant.get('start_delay', 0.0)),
                                    float(opts.start_timeout))
+        if opts.markers:
+            self.per_node['markers'] = {k: v for k, v in plant.items() if k.startswith('model.')}
         for node, params in opts.node_params.items():
             self.per_node.setdefault(node, {}).update(params)
         self.names = graph_node_names(self.per_node)

@@ -254,7 +254,7 @@ def test_collisions_detected_in_one_process(offline):
 GRAPH_TOPICS = (Topics.ENCODERS, Topics.TIP_DEFLECTION, Topics.TIP_DEFLECTION_STAMPED,
                 Topics.TORQUE_COMMAND, Topics.REFERENCE, Topics.ESTIMATED_STATE,
                 Topics.ESTIMATED_ENCODERS, Topics.EPSILON, Topics.FLAG, Topics.SIM_STATE,
-                Topics.APPLIED_TORQUE, Topics.EVENTS)
+                Topics.APPLIED_TORQUE, Topics.EVENTS, Topics.MARKERS)
 
 
 def _stamped(bag, topic):

@@ -84,6 +84,9 @@ def build_parser():
                              'duration in lockstep, duration + 120 in realtime)')
     parser.add_argument('--quiet', action='store_true',
                         help='no node output and no notes on stderr')
+    parser.add_argument('--no-markers', action='store_true',
+                        help='do not start the markers node (the arm on the markers topic '
+                             'for Foxglove and RViz)')
     record = parser.add_mutually_exclusive_group()
     record.add_argument('--record', metavar='FILE',
                         help='record every topic of the graph into this .mcap file (replaced '
@@ -185,7 +188,8 @@ def _options(args, orchestrator, scenario):
         mode='in-process' if args.in_process else 'processes', executor=executor,
         clock_mode='realtime' if args.realtime else 'lockstep', integrator=args.integrator,
         namespace=args.namespace, domain_id=args.domain_id, timeout=args.timeout,
-        output=None if args.quiet else sys.stderr, record=record, record_overwrite=overwrite)
+        output=None if args.quiet else sys.stderr, record=record, record_overwrite=overwrite,
+        markers=not args.no_markers)
     opts.check()
     return opts
 

@@ -2,7 +2,7 @@
 Entry points of the node executables, light enough to install the signal handler first.
 
 The console scripts (``plant``, ``observer``, ``controller``, ``monitor``,
-``injector``, ``recorder``) point here: :func:`run_node` installs
+``injector``, ``recorder``, ``markers``) point here: :func:`run_node` installs
 :mod:`flexarm_ros.nodes.signals` before the node module (rclpy, numpy, numba)
 is imported, so that a SIGINT or SIGTERM at any moment of the startup ends
 the process cleanly with status 0.
@@ -12,7 +12,8 @@ import importlib
 
 from flexarm_ros.nodes import signals
 
-__all__ = ['controller', 'injector', 'monitor', 'observer', 'plant', 'recorder', 'run_node']
+__all__ = ['controller', 'injector', 'markers', 'monitor', 'observer', 'plant', 'recorder',
+           'run_node']
 
 
 def run_node(name, args=None):
@@ -56,3 +57,8 @@ def injector(args=None):
 def recorder(args=None):
     """``ros2 run flexarm_ros recorder``."""
     return run_node('recorder', args)
+
+
+def markers(args=None):
+    """``ros2 run flexarm_ros markers``."""
+    return run_node('markers', args)
