@@ -307,7 +307,8 @@ def _cpu_text(cpu):
     return f'   CPU ms/step: total {total:.2f} ({parts})'
 
 
-def lockstep_variants(node_executors, executors, baseline=None, experiments=False):
+def lockstep_variants(node_executors, executors, baseline=None, experiments=False,
+                      markers_off=False):
     """
     List the lockstep configurations: ``(label, mode, executor, env, python, options)``.
 
@@ -321,6 +322,8 @@ def lockstep_variants(node_executors, executors, baseline=None, experiments=Fals
         Interpreter wrapper running the node processes of another checkout.
     experiments : bool
         Add the sim-time-off and collector-off runs (events executor).
+    markers_off : bool
+        Add each node executor's run without the ``markers`` node, beside it.
 
     """
     out = []
@@ -330,6 +333,9 @@ def lockstep_variants(node_executors, executors, baseline=None, experiments=Fals
     for name in node_executors:
         out.append((f'processes, nodes on {name}', 'processes', DEFAULT_EXECUTOR,
                     {EXECUTOR_ENV: name}, None, {}))
+        if markers_off:
+            out.append((f'processes, nodes on {name}, markers off', 'processes',
+                        DEFAULT_EXECUTOR, {EXECUTOR_ENV: name}, None, {'markers': False}))
     if experiments:
         name = 'events' if 'events' in node_executors else node_executors[-1]
         wall = {node: {'use_sim_time': False}
@@ -884,6 +890,8 @@ def main(argv=None):
                         help='repeat the variants this many times, alternately')
     parser.add_argument('--experiments', action='store_true',
                         help='lockstep also with the nodes off sim time and the collector off')
+    parser.add_argument('--markers-off', action='store_true',
+                        help='lockstep also without the markers node, beside each run with it')
     parser.add_argument('--micro', action='store_true',
                         help='also measure the per-message costs and timer lateness')
     parser.add_argument('--skip-lockstep', action='store_true')
@@ -942,7 +950,7 @@ def main(argv=None):
         out.write(f'lockstep throughput ({args.seconds:g} s of actuator_fault without events, '
                   f'dt = 1 ms, collector on unless said), sim s per wall s:\n')
         variants = lockstep_variants(args.node_executors, args.executors, baseline,
-                                     args.experiments)
+                                     args.experiments, args.markers_off)
         rows = lockstep(args.seconds, variants, args.rounds, out, floors)
         result['lockstep'] = rows
         result['lockstep_median'] = _summary(rows, 'sim_s_per_wall_s')
