@@ -110,7 +110,7 @@ RATES = (250, 500, 1000, 2000)
 #: A realtime run counts only if the plant's timer kept this share of real time.
 MIN_REAL_TIME_FACTOR = 0.95
 #: Node processes whose CPU is reported.
-_NODES = ('plant', 'observer', 'controller', 'monitor', 'injector', 'recorder')
+_NODES = ('plant', 'observer', 'controller', 'monitor', 'injector', 'recorder', 'markers')
 
 
 def _cpu_snapshot(run):
