@@ -155,6 +155,7 @@ def reference_points(thc, p):
     thc : array_like, shape (2,) or (m, 2)
         Reference clamped angles ``(theta_c1, theta_c2)`` [rad].
     p : FlexarmParams
+        The model.
 
     Returns
     -------
@@ -187,6 +188,7 @@ def active_forces(t, events, q, p):
     q : array_like, shape (4,)
         The true generalized coordinates (where the force is applied).
     p : FlexarmParams
+        The model.
 
     Returns
     -------
@@ -246,6 +248,7 @@ def arm_scene(t, x, p, xhat=None, ref=None, flag=None, events=(), n=21):
     x : array_like, shape (8,) or (4,)
         True state (only ``q`` is used).
     p : FlexarmParams
+        The model.
     xhat : array_like, optional
         Estimated state.
     ref : array_like, optional
