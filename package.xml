@@ -21,10 +21,13 @@
   <exec_depend>std_srvs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
+  <exec_depend>visualization_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
   <!-- mcap, lz4 and zstandard come from pip: ros/rosdistro's rosdep/python.yaml
        (checked at 8468e88, 2026-08) has no key for them; the names follow its
        convention for pip packages, python3-<name>-pip (python3-rosbags-pip

@@ -36,6 +36,8 @@ install_requires = [
     'distributed>=2024.8',  # Dask distributed (brings dask)
     'pyarrow>=15',
     'scipy>=1.11,<2',
+    # the animations' frames (flexarm-plot --animate)
+    'pillow>=9',
 ]
 if os.environ.get('FLEXARM_NO_ROS_WHEELS') != '1':
     install_requires += ROS_WHEELS
@@ -59,6 +61,8 @@ extras_require = {
         # property-based tests of the scenario loader
         'hypothesis>=6,<7',
     ],
+    # MP4 animations (flexarm-plot --animate run.mp4): ffmpeg from a Python package
+    'video': ['imageio-ffmpeg>=0.4,<1'],
 }
 
 setup(
@@ -73,6 +77,7 @@ setup(
          sorted(glob('config/scenarios/*.yaml'))),
         ('share/' + package_name + '/config/campaigns',
          sorted(glob('config/campaigns/*.yaml'))),
+        ('share/' + package_name + '/config/foxglove', sorted(glob('config/foxglove/*.json'))),
     ],
     python_requires='>=3.10',
     install_requires=install_requires,
@@ -96,6 +101,7 @@ setup(
             'monitor = flexarm_ros.nodes.entry:monitor',
             'injector = flexarm_ros.nodes.entry:injector',
             'recorder = flexarm_ros.nodes.entry:recorder',
+            'markers = flexarm_ros.nodes.entry:markers',
         ],
     },
 )

@@ -33,6 +33,8 @@ RUNTIME = {
     'distributed': ('distributed', 'python3-distributed-pip'),
     'pyarrow': ('pyarrow', 'python3-pyarrow-pip'),
     'scipy': ('scipy', 'python3-scipy'),
+    # the animations' frames (Pillow also comes with matplotlib, but we import it)
+    'PIL': ('pillow', 'python3-pil'),
     # ROS: pip gets them from the Jazzy wheels, rosdep by package name
     'rclpy': ('ros-jazzy-rclpy', 'rclpy'),
     'ament_index_python': ('ros-jazzy-rclpy', 'ament_index_python'),
@@ -43,6 +45,13 @@ RUNTIME = {
     'sensor_msgs': ('ros-jazzy-common-interfaces', 'sensor_msgs'),
     'std_msgs': ('ros-jazzy-common-interfaces', 'std_msgs'),
     'std_srvs': ('ros-jazzy-common-interfaces', 'std_srvs'),
+    'visualization_msgs': ('ros-jazzy-common-interfaces', 'visualization_msgs'),
+    'geometry_msgs': ('ros-jazzy-common-interfaces', 'geometry_msgs'),
+}
+#: Imported only where a feature needs it, with a clear error without it: module ->
+#: (pip requirement, the setup.py extra that declares it). No rosdep key: optional.
+OPTIONAL = {
+    'imageio_ffmpeg': ('imageio-ffmpeg', 'video'),
 }
 #: The same for what only the tests and benchmarks import.
 TESTING = {
@@ -149,6 +158,10 @@ def _test_extra(kwargs):
 def test_every_package_import_is_declared_in_setup_py_and_package_xml(
         setup_kwargs, package_xml):
     imports = _third_party(_top_imports('flexarm_ros'))
+    for name, (pip, extra) in OPTIONAL.items():
+        assert pip in {_requirement_name(r) for r in setup_kwargs['extras_require'][extra]}, \
+            f'{name}: {pip} is not in the {extra} extra'
+        imports.pop(name, None)
     unknown = {name: files[:3] for name, files in imports.items() if name not in RUNTIME}
     assert not unknown, f'imports without a row in RUNTIME (declare them): {unknown}'
     installs = _installs(setup_kwargs)
@@ -162,6 +175,8 @@ def test_every_test_and_bench_import_is_declared(setup_kwargs, package_xml):
     local = _local_modules('test', 'bench')
     imports = _third_party(_top_imports('test'), local)
     imports.update(_third_party(_top_imports('bench'), local))
+    for name in OPTIONAL:  # the tests of an optional feature skip without it
+        imports.pop(name, None)
     known = {**RUNTIME, **TESTING}
     unknown = {name: files[:3] for name, files in imports.items()
                if name not in known and name not in BUILD}
@@ -180,10 +195,12 @@ def test_every_test_and_bench_import_is_declared(setup_kwargs, package_xml):
 
 def test_nothing_is_declared_that_nothing_imports(setup_kwargs, package_xml):
     package = _third_party(_top_imports('flexarm_ros'))
+    for name in OPTIONAL:
+        package.pop(name, None)
     local = _local_modules('test', 'bench')
     tests = {**_third_party(_top_imports('test'), local),
              **_third_party(_top_imports('bench'), local)}
-    for name in BUILD:
+    for name in BUILD | set(OPTIONAL):
         tests.pop(name, None)
     runtime_pip = {RUNTIME[n][0] for n in package}
     runtime_keys = {RUNTIME[n][1] for n in package}

@@ -92,6 +92,8 @@ NODES = {spec.name: spec for spec in (
              'scenario_parameters: model, gains, observer settings, initial estimate'),
     NodeSpec('injector', 'flexarm_ros.nodes.injector', 'InjectorNode', 'injector', 10,
              'its defaults (RunOptions.node_params only)'),
+    NodeSpec('markers', 'flexarm_ros.nodes.markers', 'MarkersNode', 'markers', 10,
+             "the plant's model.* (RunOptions.markers; run_parameters)"),
     NodeSpec('controller', 'flexarm_ros.nodes.controller', 'ControllerNode', 'controller', 0,
              'scenario_parameters: gains and reference'),
     NodeSpec('recorder', 'flexarm_ros.nodes.recorder', 'RecorderNode', 'recorder', 10,
@@ -152,7 +154,8 @@ def check_node_names(names, what='node_params'):
                          f'{", ".join(graph)})')
 
 
-def run_parameters(scenario, clock_mode, integrator, start_timeout, node_params=None):
+def run_parameters(scenario, clock_mode, integrator, start_timeout, node_params=None,
+                   markers=True):
     """
     Per-node parameters of a run of ``scenario`` on the graph.
 
@@ -166,6 +169,9 @@ def run_parameters(scenario, clock_mode, integrator, start_timeout, node_params=
         Wall time the orchestrator gives the nodes to come up [s].
     node_params : dict, optional
         ``{node: {parameter: value}}`` merged over the scenario's parameters.
+    markers : bool
+        Also start the ``markers`` node (the arm for Foxglove and RViz), with
+        the plant's model.
 
     Returns
     -------
@@ -181,6 +187,8 @@ def run_parameters(scenario, clock_mode, integrator, start_timeout, node_params=
     plant = per_node.setdefault('plant', {})
     plant['autostart'] = False
     plant['start_delay'] = max(float(plant.get('start_delay', 0.0)), float(start_timeout))
+    if markers:
+        per_node['markers'] = {k: v for k, v in plant.items() if k.startswith('model.')}
     for node, params in (node_params or {}).items():
         per_node.setdefault(node, {}).update(params)
     return per_node

@@ -64,6 +64,9 @@ class RunOptions:
     record_params : dict
         Recorder parameters merged over the orchestrator's (``compression``,
         ``chunk_size``, ``queue_size``...).
+    markers : bool
+        Start the ``markers`` node (:mod:`flexarm_ros.nodes.markers`, the
+        arm for Foxglove and RViz) with the plant's model.
 
     """
 
@@ -83,6 +86,7 @@ class RunOptions:
     record: object = None
     record_overwrite: bool = False
     record_params: dict = dataclasses.field(default_factory=dict)
+    markers: bool = True
 
     def check(self):
         """Raise ``ValueError`` on an invalid option."""

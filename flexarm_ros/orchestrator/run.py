@@ -92,7 +92,7 @@ class GraphRun:
         opts.check()
         self.namespace = normalize_namespace(opts.namespace)
         self.per_node = run_parameters(scenario, opts.clock_mode, opts.integrator,
-                                       opts.start_timeout, opts.node_params)
+                                       opts.start_timeout, opts.node_params, opts.markers)
         self.names = graph_node_names(self.per_node)
         self._tmp = None
         if workdir is None:

@@ -115,8 +115,9 @@ def _model(key):
     unit = MODEL_KEYS[key]
     return Setting(
         f'model.{key}', None, f'Flexarm model: {_MODEL_TEXT[key]} (De Luca et al., CDC 1990)',
-        unit='' if unit == '-' else unit, kind='double', read_only=True, nodes=_LOOP,
-        scenario=f'model_values.{key}', shared=f'model.{key}', **bounds)
+        unit='' if unit == '-' else unit, kind='double', read_only=True,
+        nodes=_LOOP + ('markers',), scenario=f'model_values.{key}', shared=f'model.{key}',
+        **bounds)
 
 
 def _reference(key, description, unit, variant, **rules):
@@ -273,6 +274,11 @@ SETTINGS = (
             'Samples in a row from a new estimate writer, or more than 1 s from the running '
             'stamps, that confirm a restarted stream (reset to flag 1)', lo=1, hi=100_000,
             nodes=('monitor',)),
+    # the markers node (the arm for Foxglove and RViz; its model.* are the plant's)
+    Setting('rate', 30.0, 'Markers per second of sim time (at most twice that per '
+            'wall second)', unit='1/s', lo=0.1, hi=1000.0, nodes=('markers',)),
+    Setting('frame_id', 'flexarm_base', 'Fixed frame of the markers (the arm base)', kind='string',
+            nodes=('markers',)),
     # events: the injector's event.* (their rules are also those of a scenario's events)
     _event('type', 'actuator_fault', 'Kind of the event ~/fire sends', None,
            choices=EVENT_TYPES, what='event type'),
