@@ -110,6 +110,7 @@ def run_campaign(spec, runs, out_dir, workers=None, scheduler=None, csv=False,
     Parameters
     ----------
     spec : CampaignSpec
+        The validated spec (its detector grid and attribution window).
     runs : list
         ``(run_id, scenario dict, facts)`` from :func:`~flexarm_ros.campaign.spec.expand`.
     out_dir : str

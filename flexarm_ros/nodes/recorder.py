@@ -338,7 +338,8 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
         ``destroy_subscription`` and ``destroy_node`` destroy them.
         """
         for sub in DrainedSubscriptions.subscriptions.fget(self):
-            if not isinstance(getattr(sub.callback, '__self__', None), TimeSource):
+            callback = getattr(sub.callback, '__wrapped__', sub.callback)  # FlexarmNode's wrap
+            if not isinstance(getattr(callback, '__self__', None), TimeSource):
                 yield sub
 
     # ------------------------------------------------------------------ parameters
