@@ -841,8 +841,7 @@ def experiment_c(rates, stream):
         opts = RunOptions(mode='processes', clock_mode='realtime', namespace=f'bench_c_{rate}',
                           output=None)
         load = os.getloadavg()[0]
-        with _environ({}):
-            result = run_graph(sc, opts)
+        result = run_graph(sc, opts)
         series = result.series or {}
         t_graph = (_first_detection(series['t'], series['flag'])
                    if series and len(series.get('t', ())) else None)

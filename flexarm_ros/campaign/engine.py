@@ -19,6 +19,8 @@ import os
 import sys
 import time
 
+from flexarm_ros.cli.output import write_atomic
+
 __all__ = ['CampaignResult', 'done_runs', 'load_results', 'run_campaign', 'write_tables']
 
 RUNS_DIR = 'runs'
@@ -50,15 +52,16 @@ def done_runs(out_dir):
     folder = os.path.join(out_dir, RUNS_DIR)
     if not os.path.isdir(folder):
         return set()
-    return {name[:-5] for name in os.listdir(folder) if name.endswith('.json')}
+    # a result being written is a hidden temporary file (cli.output.write_atomic)
+    return {name[:-5] for name in os.listdir(folder)
+            if name.endswith('.json') and not name.startswith('.')}
 
 
 def _write_result(out_dir, run_id, result):
-    path = _run_path(out_dir, run_id)
-    tmp = f'{path}.tmp{os.getpid()}'
-    with open(tmp, 'w', encoding='utf-8') as stream:
-        json.dump(result, stream, allow_nan=True)
-    os.replace(tmp, path)
+    def write(tmp):
+        with open(tmp, 'w', encoding='utf-8') as stream:
+            json.dump(result, stream, allow_nan=True)
+    write_atomic(_run_path(out_dir, run_id), write)
 
 
 class _Progress:
@@ -183,8 +186,8 @@ def run_campaign(spec, runs, out_dir, workers=None, scheduler=None, csv=False,
 
 def load_results(out_dir, run_ids=None):
     """Read the results of ``out_dir/runs`` (those of ``run_ids`` if given) as dicts."""
-    ids = sorted(done_runs(out_dir)) if run_ids is None else \
-        [r for r in run_ids if r in done_runs(out_dir)]
+    done = done_runs(out_dir)
+    ids = sorted(done) if run_ids is None else [r for r in run_ids if r in done]
     out = []
     for run_id in ids:
         with open(_run_path(out_dir, run_id), 'r', encoding='utf-8') as stream:
@@ -204,13 +207,10 @@ def write_tables(out_dir, run_ids=None, csv=False):
     for name, data in (('runs', rows), ('grid', grid)):
         table = pa.Table.from_pylist(data) if data else pa.table({})
         path = os.path.join(out_dir, f'{name}.parquet')
-        tmp = path + '.tmp'
-        pq.write_table(table, tmp)
-        os.replace(tmp, path)
+        write_atomic(path, lambda tmp, table=table: pq.write_table(table, tmp))
         paths[name] = path
         if csv:
             cpath = os.path.join(out_dir, f'{name}.csv')
-            pacsv.write_csv(table, cpath + '.tmp')
-            os.replace(cpath + '.tmp', cpath)
+            write_atomic(cpath, lambda tmp, table=table: pacsv.write_csv(table, tmp))
             paths[f'{name}_csv'] = cpath
     return paths

@@ -150,11 +150,27 @@ def worst_runs(runs, limit=10):
     return {'missed': missed[:limit], 'slowest': slow[:limit], 'false_alarms': alarms[:limit]}
 
 
+def _figure(figsize):
+    """Make a figure with one axes on its own Agg canvas (no pyplot, no global backend)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=figsize)
+    FigureCanvasAgg(fig)
+    return fig, fig.add_subplot()
+
+
+def _save(fig, path_base):
+    """Write ``fig`` as ``path_base.png`` and ``.svg``; return the paths."""
+    fig.tight_layout()
+    out = []
+    for ext in ('png', 'svg'):
+        fig.savefig(f'{path_base}.{ext}', dpi=110)
+        out.append(f'{path_base}.{ext}')
+    return out
+
+
 def _plot_roc(points, path_base, setting):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    fig, ax = _figure((6.4, 4.4))
     for dwell in sorted({p['dwell'] for p in points}):
         # a curve per dwell, in threshold order (the flag's dynamics make the false-alarm
         # rate not monotonic in the threshold: the points are joined as they are set)
@@ -176,21 +192,12 @@ def _plot_roc(points, path_base, setting):
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
     ax.set_title('ROC over the threshold x dwell grid')
-    fig.tight_layout()
-    out = []
-    for ext in ('png', 'svg'):
-        fig.savefig(f'{path_base}.{ext}', dpi=110)
-        out.append(f'{path_base}.{ext}')
-    plt.close(fig)
-    return out
+    return _save(fig, path_base)
 
 
 def _plot_delays(table, path_base, setting):
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
     rows = [r for r in table if r['delays']]
-    fig, ax = plt.subplots(figsize=(7.0, 0.35 * max(4, len(rows)) + 1.2))
+    fig, ax = _figure((7.0, 0.35 * max(4, len(rows)) + 1.2))
     if rows:
         ax.boxplot([r['delays'] for r in rows], orientation='horizontal', widths=0.6)
         ax.set_yticks(range(1, len(rows) + 1),
@@ -200,13 +207,7 @@ def _plot_delays(table, path_base, setting):
     ax.set_title(f'detection delays at threshold {setting[0]:g}, dwell {setting[1]:g} s',
                  fontsize=9)
     ax.grid(True, axis='x', alpha=0.3)
-    fig.tight_layout()
-    out = []
-    for ext in ('png', 'svg'):
-        fig.savefig(f'{path_base}.{ext}', dpi=110)
-        out.append(f'{path_base}.{ext}')
-    plt.close(fig)
-    return out
+    return _save(fig, path_base)
 
 
 def _fmt(value, spec='.3g'):

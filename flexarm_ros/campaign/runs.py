@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from flexarm_ros.core.metrics import flag_switches, summarize
+from flexarm_ros.core.metrics import summarize
 from flexarm_ros.core.monitor import flag_series
 from flexarm_ros.core.scenario import scenario_from_dict
 from flexarm_ros.core.simulator import Simulation, SimulationError
@@ -59,10 +59,8 @@ def event_facts(events, duration):
     return out
 
 
-def setting_figures(t, flag, events, dt, duration, attribution_window):
-    """Convergence, detection, false alarms and nominal monitored time of one flag series."""
-    summary = summarize({'t': t, 'flag': flag}, events, dt,
-                        attribution_window=attribution_window)
+def setting_figures(summary, duration, attribution_window):
+    """Convergence, detection, false alarms and nominal monitored time of a run's summary."""
     conv = summary['convergence_time']
     nominal = 0.0
     if conv is not None:
@@ -110,13 +108,12 @@ def run_one(run_id, scenario_data, thresholds, dwells, attribution_window, facts
     base = {'run_id': run_id, **(facts or {}), **event_facts(events, duration)}
     own = summarize(series, events, scenario.dt, scenario.name,
                     attribution_window=attribution_window)
-    figures = setting_figures(series['t'], series['flag'], events, scenario.dt, duration,
-                              attribution_window)
+    figures = setting_figures(own, duration, attribution_window)
     est = own.get('rms_estimation_error')
     track = own.get('rms_tracking_error')
     run_row = dict(base, threshold=scenario.monitor.threshold, dwell=scenario.monitor.dwell,
                    **figures, wall_seconds=math.nan, duration=duration, dt=scenario.dt,
-                   flag_switches=json.dumps(flag_switches(series['t'], series['flag'])),
+                   flag_switches=json.dumps(own['flag_switches']),
                    rms_estimation_error_max=(float(max(est)) if est else math.nan),
                    rms_tracking_error_max=(float(max(track)) if track else math.nan),
                    diverged=diverged,
@@ -127,8 +124,9 @@ def run_one(run_id, scenario_data, thresholds, dwells, attribution_window, facts
     for thr in thresholds:
         for dwell in dwells:
             flag = flag_series(t, eps, float(thr), float(dwell))
+            summary = summarize({'t': t, 'flag': flag}, events, scenario.dt,
+                                attribution_window=attribution_window)
             grid.append(dict(base, threshold=float(thr), dwell=float(dwell),
-                             **setting_figures(t, flag, events, scenario.dt, duration,
-                                               attribution_window)))
+                             **setting_figures(summary, duration, attribution_window)))
     run_row['wall_seconds'] = time.perf_counter() - start  # simulation and grid
     return {'run': run_row, 'grid': grid}

@@ -14,13 +14,15 @@ range-checked); :func:`load_spec` reports the first error as
 ``key.path: message (in FILE)``, like the scenario loader.
 """
 
+import functools
 import math
 import os
 import typing
 
 import numpy as np
 import pydantic
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+import yaml
 
 from flexarm_ros.core import yamlsafe
 from flexarm_ros.core.params import CONFIG_DIR, MODEL_KEYS
@@ -51,6 +53,11 @@ class _Model(BaseModel):
 Range = typing.Tuple[float, float]
 
 
+def _range(lo=-math.inf, hi=math.inf):
+    """Return a ``[a, b]`` range type whose bounds must lie within ``[lo, hi]``."""
+    return typing.Annotated[Range, AfterValidator(functools.partial(_check_range, lo=lo, hi=hi))]
+
+
 def _check_range(value, lo=-math.inf, hi=math.inf):
     a, b = value
     if not (math.isfinite(a) and math.isfinite(b)):
@@ -69,50 +76,22 @@ class FaultDist(_Model):
                                                       description='motors a fault may hit')
     modes: typing.List[typing.Literal[FAULT_MODES]] = Field(
         list(FAULT_MODES), min_length=1, description='fault modes drawn from')
-    efficiency: Range = Field((0.0, 0.8), description='efficiency range (mode efficiency)')
-    bias: Range = Field((0.2, 1.0), description='|bias| range [N m] (mode bias; sign random)')
-    duration: typing.Optional[Range] = Field(
+    efficiency: _range(0.0, 1.0) = Field((0.0, 0.8),
+                                         description='efficiency range (mode efficiency)')
+    bias: _range(0.0) = Field((0.2, 1.0),
+                              description='|bias| range [N m] (mode bias; sign random)')
+    duration: typing.Optional[_range(1e-3)] = Field(
         None, description='fault duration range [s]; null: until the end of the run')
-
-    @pydantic.field_validator('efficiency')
-    @classmethod
-    def _eff(cls, v):
-        return _check_range(v, 0.0, 1.0)
-
-    @pydantic.field_validator('bias')
-    @classmethod
-    def _bias(cls, v):
-        return _check_range(v, 0.0)
-
-    @pydantic.field_validator('duration')
-    @classmethod
-    def _duration(cls, v):
-        return None if v is None else _check_range(v, 1e-3)
 
 
 class CollisionDist(_Model):
     """Distribution of a collision (uniform draws; direction uniform on the circle)."""
 
     links: typing.List[typing.Literal[1, 2]] = Field([1, 2], min_length=1)
-    position: Range = Field((0.2, 1.0), description='fraction of the link length')
-    force: Range = Field((0.5, 3.0), description='force magnitude [N]')
-    duration: Range = Field((0.5, 3.0), description='contact duration [s]')
+    position: _range(0.0, 1.0) = Field((0.2, 1.0), description='fraction of the link length')
+    force: _range(0.0) = Field((0.5, 3.0), description='force magnitude [N]')
+    duration: _range(1e-3) = Field((0.5, 3.0), description='contact duration [s]')
     mapping: typing.Literal['paper', 'full'] = 'paper'
-
-    @pydantic.field_validator('position')
-    @classmethod
-    def _pos(cls, v):
-        return _check_range(v, 0.0, 1.0)
-
-    @pydantic.field_validator('force')
-    @classmethod
-    def _force(cls, v):
-        return _check_range(v, 0.0)
-
-    @pydantic.field_validator('duration')
-    @classmethod
-    def _duration(cls, v):
-        return _check_range(v, 1e-3)
 
 
 class EventDist(_Model):
@@ -121,7 +100,7 @@ class EventDist(_Model):
     kinds: typing.Dict[typing.Literal[EVENT_KINDS], float] = Field(
         {'none': 0.2, 'actuator_fault': 0.4, 'collision': 0.4},
         description='weights of the event kinds (none: a nominal run, for false alarms)')
-    start: Range = Field((10.0, 20.0), description='event start time range [s]')
+    start: _range(0.0) = Field((10.0, 20.0), description='event start time range [s]')
     actuator_fault: FaultDist = FaultDist()
     collision: CollisionDist = CollisionDist()
 
@@ -132,11 +111,6 @@ class EventDist(_Model):
                 or sum(v.values()) <= 0.0:
             raise ValueError('weights must be finite, >= 0, and not all 0')
         return v
-
-    @pydantic.field_validator('start')
-    @classmethod
-    def _start(cls, v):
-        return _check_range(v, 0.0)
 
 
 class SensorDist(_Model):
@@ -298,7 +272,7 @@ def load_spec(path):
         raise SpecError(f'{path}: campaign spec not found', None, path) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise SpecError(f'{path}: cannot read campaign spec: {exc}', None, path) from None
-    except Exception as exc:  # noqa: B902 - any YAML problem is an invalid spec
+    except yaml.YAMLError as exc:  # yamlsafe's YamlLoadError is one (bombs, size, depth)
         raise SpecError(f'{path}: not a valid YAML campaign spec: {exc}', None, path) from None
     spec = spec_from_dict(data, source=str(path))
     return spec, _base_path(spec.base, str(path))
