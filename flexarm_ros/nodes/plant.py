@@ -124,7 +124,7 @@ class PlantNode(FlexarmNode):
         self._applied_layout = LAYOUTS[Topics.APPLIED_TORQUE]
         self._command_layout = LAYOUTS[Topics.TORQUE_COMMAND]
 
-        self.gate = self._build_gate()
+        self._reset_stepping()
         self.complete = False
         self.halted = False
         self.timeouts = 0
@@ -156,13 +156,14 @@ class PlantNode(FlexarmNode):
             f"{self.param_values['clock_mode']} plant ready: dt={self.plant.dt} s, "
             f"duration={self.param_values['duration']} s; {waiting}")
 
-    def _build_gate(self):
+    def _reset_stepping(self):
+        """Make the command gate and the latency meter for the current ``dt`` and step."""
         values = self.param_values
         gate = CommandGate(values['dt'], values['max_command_ahead'],
                            values['sensors.command_timeout'])
         gate.advance_to(self.plant.k)
+        self.gate = gate
         self.latency = LatencyMeter(values['dt'])
-        return gate
 
     @property
     def held(self):
@@ -218,7 +219,7 @@ class PlantNode(FlexarmNode):
         values = self.param_values
         if changed & set(STRUCTURAL):
             self.plant = self._build_plant(values)
-            self.gate = self._build_gate()
+            self._reset_stepping()
             return
         sensors = self.plant.sensors
         sensors.encoder_cpr = values['sensors.encoder_cpr']
