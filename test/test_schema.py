@@ -83,8 +83,11 @@ def test_scenario_parameters_of_a_scenario():
         'controller.kd', 'controller.kp', 'reference.amplitude', 'reference.offset',
         'reference.omega', 'reference.phase', 'reference.type']
     assert per_node['controller']['reference.omega'] == [0.05 * math.pi, 0.1 * math.pi]
-    assert per_node['monitor'] == {'monitor.threshold': scen.monitor.threshold,
-                                   'monitor.dwell': scen.monitor.dwell}
+    monitor = {f'monitor.{key}': value for key, value in scen.monitor.to_dict().items()}
+    monitor.update({'sensors.encoder_cpr': scen.sensors.encoder_cpr,
+                    'sensors.tip_noise_std': scen.sensors.tip_noise_std})
+    assert per_node['monitor'] == {key: list(value) if isinstance(value, tuple) else value
+                                   for key, value in monitor.items()}
     way = scenario_from_dict({**BASE, 'controller': {'reference': {
         'type': 'waypoints', 'times': [0, 1], 'positions': [[0, 1], [2, 3]]}}})
     ctrl = scenario_parameters(way)['controller']

@@ -29,6 +29,7 @@ __all__ = [
     'COLLISION_PRESETS',
     'DEFAULT_DT',
     'DT_RANGE',
+    'DETECTORS',
     'EVENT_TYPES',
     'FAULT_MODES',
     'MAPPINGS',
@@ -58,6 +59,8 @@ _INT_MAX = 2 ** 31 - 1
 #: The loop nodes a scenario configures (keys of :func:`flexarm_ros.schema.scenario_parameters`).
 NODE_NAMES = ('plant', 'observer', 'controller', 'monitor')
 CLOCK_MODES = ('lockstep', 'realtime')
+#: The monitor's detectors (``monitor.detector``).
+DETECTORS = ('paper', 'residual', 'both')
 FAULT_MODES = tuple(_FAULT_CODES)
 MAPPINGS = tuple(_MAP_CODES)
 EVENT_TYPES = ('actuator_fault', 'collision')
@@ -192,10 +195,10 @@ SETTINGS = (
             what='sensor profile'),
     Setting('sensors.encoder_cpr', SENSOR_PROFILES['ideal']['encoder_cpr'],
             'Encoder counts per revolution after quadrature decoding; 0 = exact',
-            lo=0, hi=_INT_MAX, nodes=('plant',), scenario='sensors.encoder_cpr'),
+            lo=0, hi=_INT_MAX, nodes=('plant', 'monitor'), scenario='sensors.encoder_cpr'),
     Setting('sensors.tip_noise_std', SENSOR_PROFILES['ideal']['tip_noise_std'],
             'Standard deviation of the tip-sensor noise; 0 = none', unit='rad',
-            lo=0.0, hi=1.0, nodes=('plant',), scenario='sensors.tip_noise_std'),
+            lo=0.0, hi=1.0, nodes=('plant', 'monitor'), scenario='sensors.tip_noise_std'),
     Setting('sensors.torque_limit', SENSOR_PROFILES['ideal']['torque_limit'],
             'Motor torque saturation per motor; 0 = none', unit='N m', lo=0.0, length=2,
             nodes=('plant',), scenario='sensors.torque_limit'),
@@ -270,6 +273,35 @@ SETTINGS = (
             'Dwell time t_d the condition must hold before the flag switches', unit='s',
             kind='double', lo=0.0, hi=MAX_DURATION, nodes=('monitor',),
             scenario='monitor.dwell', shared='monitor.dwell'),
+    Setting('monitor.detector', None,
+            'Detectors the monitor runs: paper (eq. (23) on epsilon), residual (the '
+            'disturbance estimated with the state, and isolation) or both', kind='string',
+            choices=DETECTORS, nodes=('monitor',), scenario='monitor.detector',
+            shared='monitor.detector', what='detector'),
+    Setting('monitor.residual_threshold', None,
+            'Residual detector: thresholds on the estimated disturbance torques |d_1|, |d_2| '
+            '(from the nominal noise floor: bench/residual_floor.py)', unit='N m',
+            kind='double_array', lo=0.0, strict=True, length=2, nodes=('monitor',),
+            scenario='monitor.residual_threshold', shared='monitor.residual_threshold'),
+    Setting('monitor.residual_dwell', None,
+            'Residual detector: dwell time of its flag switches', unit='s', kind='double',
+            lo=0.0, hi=MAX_DURATION, nodes=('monitor',), scenario='monitor.residual_dwell',
+            shared='monitor.residual_dwell'),
+    Setting('monitor.residual_window', None,
+            'Isolation: length of the window, from the start of the exceedance, that the '
+            'class, motor or link and size are decided on', unit='s', kind='double', lo=0.0,
+            hi=MAX_DURATION, strict=True, nodes=('monitor',),
+            scenario='monitor.residual_window', shared='monitor.residual_window'),
+    Setting('monitor.residual_velocity_noise', None,
+            'Residual detector: intensity of the white accelerations of the filter (model '
+            'error)', unit='rad^2/s^3', kind='double', lo=0.0, hi=BIG, strict=True,
+            nodes=('monitor',), scenario='monitor.residual_velocity_noise',
+            shared='monitor.residual_velocity_noise'),
+    Setting('monitor.residual_disturbance_noise', None,
+            'Residual detector: intensity of the random walk of the disturbance (its '
+            'bandwidth)', unit='N^2 m^2/s', kind='double', lo=0.0, hi=BIG, strict=True,
+            nodes=('monitor',), scenario='monitor.residual_disturbance_noise',
+            shared='monitor.residual_disturbance_noise'),
     Setting('restart_confirm', 20,
             'Samples in a row from a new estimate writer, or more than 1 s from the running '
             'stamps, that confirm a restarted stream (reset to flag 1)', lo=1, hi=100_000,

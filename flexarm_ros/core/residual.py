@@ -1,0 +1,321 @@
+"""
+The residual detector: the motor-space disturbance estimated with the state.
+
+Every anomaly the emulator models enters the dynamics (2) as a generalized
+force ``G d`` with ``d`` in R^2 (joint torques): an actuator fault on motor i
+is ``d_i = u_delivered,i - u_i`` (a loss ``(e - 1) u_i``, a bias ``b``, ...),
+and a collision mapped as in the paper is ``d = J_P(th_c)^T F``. The
+detector estimates ``d`` jointly with the state ``x`` by an extended Kalman
+filter on the augmented state ``z = (q, qdot, d)`` in R^10::
+
+    qdot = v,   B(q) vdot = G (u + d) - c(q, v) - K q - D v,   d_dot = w_d
+
+(``d`` a random walk of intensity ``disturbance_noise`` [N^2 m^2 / s],
+white accelerations of intensity ``velocity_noise`` for the model's
+error), measured through the linear outputs (4)-(5) with the encoders'
+quantization variance ``(2 pi / cpr)^2 / 12`` and the tip sensor's noise.
+Step ``k`` updates with ``y_k`` and then predicts under the command ``u_k``
+held over ``dt``: the mean by one RK4 step, the covariance by the
+second-order transition ``I + A dt + A^2 dt^2 / 2`` of the Jacobian ``A``.
+
+The detection statistic is ``s_k = max_i |d_hat_i| / threshold_i``; the
+residual flag runs the paper's three-valued logic on it
+(:func:`~flexarm_ros.core.monitor.monitor_update` with the threshold 1), so
+1 -> 2 needs ``s < 1`` for ``dwell``, and 2 -> 3 ``s > 1`` for ``dwell``.
+
+The filter state is one float array (:data:`STATE_SIZE`): ``z`` (10), the
+covariance ``P`` (100, row-major), the monitor's ``(flag, since)`` and a
+started marker; a NaN or infinite update leaves it unchanged.
+"""
+
+import math
+
+import numpy as np
+
+from ._jit import njit
+from .model import _outputs_into, accel, accel_jacobian, solve_mass
+from .monitor import monitor_update
+
+__all__ = ['N_AUG', 'STATE_SIZE', 'ResidualDetector', 'measurement_variances',
+           'residual_init', 'residual_series', 'residual_step']
+
+#: Size of the augmented state ``(q, qdot, d)``.
+N_AUG = 10
+_P0 = 10
+_MON = _P0 + N_AUG * N_AUG
+#: Length of the detector's state array.
+STATE_SIZE = _MON + 3
+#: Initial standard deviations: angles (from the first sample), modes, rates, d.
+_INIT_STD = (1e-3, 1e-3, 0.05, 0.05, 1.0, 1.0, 2.0, 2.0, 0.5, 0.5)
+
+
+def measurement_variances(encoder_cpr, tip_noise_std):
+    """
+    Variances (3,) of the measured outputs for the filter.
+
+    Parameters
+    ----------
+    encoder_cpr : int
+        Counts per revolution of the encoders (0: not quantized; a 1e-6 rad
+        floor is taken then).
+    tip_noise_std : float
+        Standard deviation of the tip sensor's noise [rad] (a 1e-6 rad floor).
+
+    Returns
+    -------
+    numpy.ndarray
+
+    """
+    enc = (2.0 * math.pi / encoder_cpr) ** 2 / 12.0 if encoder_cpr > 0 else 0.0
+    enc = max(enc, 1e-12)
+    return np.array([enc, enc, max(tip_noise_std ** 2, 1e-12)])
+
+
+@njit
+def residual_init(state, y):
+    """Start the filter at the first sample ``y`` (3,): angles measured, the rest zero."""
+    for i in range(STATE_SIZE):
+        state[i] = 0.0
+    state[0] = y[0]
+    state[1] = y[1]
+    for i in range(N_AUG):
+        state[_P0 + i * N_AUG + i] = _INIT_STD[i] * _INIT_STD[i]
+    state[_MON] = 1.0
+    state[_MON + 1] = np.nan
+    state[_MON + 2] = 1.0
+
+
+@njit
+def _field(z, u, p, out):
+    """Write ``(qdot, qddot)`` (8,) of the augmented model under ``u + d`` into ``out``."""
+    tau = np.empty(4)
+    ud1 = u[1] + z[9]
+    tau[0] = u[0] + z[8]
+    tau[1] = ud1
+    tau[2] = p.dphi10 * ud1
+    tau[3] = p.dphi20 * ud1
+    qdd = accel(z[:4], z[4:8], tau, p)
+    for i in range(4):
+        out[i] = z[4 + i]
+        out[4 + i] = qdd[i]
+
+
+@njit
+def _jacobian(z, u, p):
+    """Jacobian ``A`` (10, 10) of the augmented field at ``z`` under ``u``."""
+    tau = np.empty(4)
+    ud1 = u[1] + z[9]
+    tau[0] = u[0] + z[8]
+    tau[1] = ud1
+    tau[2] = p.dphi10 * ud1
+    tau[3] = p.dphi20 * ud1
+    zero = np.zeros((4, 8))
+    _, dqdd = accel_jacobian(z[:4], z[4:8], tau, zero, p)
+    g = np.zeros((4, 2))
+    g[0, 0] = 1.0
+    g[1, 1] = 1.0
+    g[2, 1] = p.dphi10
+    g[3, 1] = p.dphi20
+    bg = solve_mass(z[:4], g, p)
+    a = np.zeros((N_AUG, N_AUG))
+    for i in range(4):
+        a[i, 4 + i] = 1.0
+        for k in range(8):
+            a[4 + i, k] = dqdd[i, k]
+        a[4 + i, 8] = bg[i, 0]
+        a[4 + i, 9] = bg[i, 1]
+    return a
+
+
+@njit
+def _predict(z, pm, u, dt, q_vel, q_dist, p):
+    """Propagate the mean ``z`` (RK4, ``d`` held) and the covariance ``pm`` in place."""
+    a = _jacobian(z, u, p)
+    f = np.eye(N_AUG) + a * dt + (a @ a) * (0.5 * dt * dt)
+    k1 = np.empty(8)
+    k2 = np.empty(8)
+    k3 = np.empty(8)
+    k4 = np.empty(8)
+    zs = z.copy()
+    _field(z, u, p, k1)
+    for i in range(8):
+        zs[i] = z[i] + 0.5 * dt * k1[i]
+    _field(zs, u, p, k2)
+    for i in range(8):
+        zs[i] = z[i] + 0.5 * dt * k2[i]
+    _field(zs, u, p, k3)
+    for i in range(8):
+        zs[i] = z[i] + dt * k3[i]
+    _field(zs, u, p, k4)
+    for i in range(8):
+        z[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    pn = f @ pm @ f.T
+    for i in range(4, 8):
+        pn[i, i] += q_vel * dt
+    pn[8, 8] += q_dist * dt
+    pn[9, 9] += q_dist * dt
+    for i in range(N_AUG):
+        for j in range(i):
+            m = 0.5 * (pn[i, j] + pn[j, i])
+            pn[i, j] = m
+            pn[j, i] = m
+    pm[:, :] = pn
+
+
+@njit
+def _update(z, pm, y, r_var, p):
+    """Correct ``z`` and ``pm`` in place with the sample ``y`` (3,)."""
+    h = np.zeros((3, N_AUG))
+    h[0, 0] = 1.0
+    h[1, 1] = 1.0
+    h[1, 2] = p.dphi10
+    h[1, 3] = p.dphi20
+    h[2, 2] = p.phi1e / p.l2 - p.dphi10
+    h[2, 3] = p.phi2e / p.l2 - p.dphi20
+    yh = np.empty(3)
+    _outputs_into(z, p, yh)
+    ph = pm @ h.T
+    s = h @ ph
+    for i in range(3):
+        s[i, i] += r_var[i]
+    gain = ph @ np.linalg.inv(s)
+    for i in range(N_AUG):
+        for j in range(3):
+            z[i] += gain[i, j] * (y[j] - yh[j])
+    pn = pm - gain @ s @ gain.T
+    for i in range(N_AUG):
+        for j in range(i):
+            m = 0.5 * (pn[i, j] + pn[j, i])
+            pn[i, j] = m
+            pn[j, i] = m
+    pm[:, :] = pn
+
+
+@njit
+def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, dwell, p, out):
+    """
+    Run one step of the detector in place; return its flag (0: the step failed).
+
+    ``out`` (3,) receives ``(d_hat_1, d_hat_2, s)`` after the update with
+    ``y_k`` (3,); then the filter predicts under ``u_k`` (2,) over ``dt``.
+    On the first call (a fresh state) the filter starts at ``y``. A step
+    whose results are not finite leaves ``state`` as it was and returns 0.
+    """
+    if state[_MON + 2] == 0.0:
+        residual_init(state, y)
+    z = state[:N_AUG].copy()
+    pm = state[_P0:_MON].copy().reshape((N_AUG, N_AUG))
+    _update(z, pm, y, r_var, p)
+    d0 = z[8]
+    d1 = z[9]
+    stat = max(abs(d0) / thresholds[0], abs(d1) / thresholds[1])
+    _predict(z, pm, u, dt, q_vel, q_dist, p)
+    for i in range(N_AUG):
+        if not math.isfinite(z[i]):
+            return 0
+    for i in range(N_AUG * N_AUG):
+        if not math.isfinite(pm.flat[i]):
+            return 0
+    if not math.isfinite(stat):
+        return 0
+    state[:N_AUG] = z
+    state[_P0:_MON] = pm.ravel()
+    out[0] = d0
+    out[1] = d1
+    out[2] = stat
+    return monitor_update(state[_MON:_MON + 2], stat, t, 1.0, dwell)
+
+
+@njit
+def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, dwell, p, out_d, out_s,
+                    out_flag):
+    """
+    Run the detector over a run's samples; return the number of steps done.
+
+    ``t`` (n,), ``y`` (n, 3), ``u`` (n, 2); writes ``d_hat`` into ``out_d``
+    (n, 2), the statistic into ``out_s`` (n,) and the flag into ``out_flag``
+    (n,). The steps are :func:`residual_step`, as the monitor node runs them;
+    it stops at the first sample with a non-finite input or a failed step.
+    """
+    state = np.zeros(STATE_SIZE)
+    res = np.empty(3)
+    for k in range(t.shape[0]):
+        ok = True
+        for i in range(3):
+            if not math.isfinite(y[k, i]):
+                ok = False
+        for i in range(2):
+            if not math.isfinite(u[k, i]):
+                ok = False
+        if not ok:
+            return k
+        flag = residual_step(state, y[k], u[k], t[k], dt, r_var, q_vel, q_dist, thresholds,
+                             dwell, p, res)
+        if flag == 0:
+            return k
+        out_d[k, 0] = res[0]
+        out_d[k, 1] = res[1]
+        out_s[k] = res[2]
+        out_flag[k] = flag
+    return t.shape[0]
+
+
+class ResidualDetector:
+    """
+    Stateful residual detector for the nodes and scripts.
+
+    Parameters
+    ----------
+    params : FlexarmParams or numpy.record
+        The model (the observer's).
+    thresholds : sequence of float
+        Thresholds [N m] on ``|d_hat_1|`` and ``|d_hat_2|``, > 0.
+    dwell : float
+        Dwell [s], >= 0.
+    r_var : sequence of float
+        Measurement variances (3,) (:func:`measurement_variances`).
+    velocity_noise, disturbance_noise : float
+        Process noise intensities, > 0.
+
+    """
+
+    def __init__(self, params, thresholds, dwell, r_var, velocity_noise, disturbance_noise):
+        self.params = params
+        self.thresholds = np.asarray(thresholds, dtype=float).reshape(2)
+        self.r_var = np.asarray(r_var, dtype=float).reshape(3)
+        self.dwell = float(dwell)
+        self.velocity_noise = float(velocity_noise)
+        self.disturbance_noise = float(disturbance_noise)
+        if not (np.all(np.isfinite(self.thresholds)) and np.all(self.thresholds > 0.0)):
+            raise ValueError(f'thresholds: must be finite and > 0, got {thresholds!r}')
+        self.out = np.zeros(3)
+        self.reset()
+
+    def reset(self):
+        """Forget everything: the next sample starts the filter again."""
+        self.state = np.zeros(STATE_SIZE)
+        self.out[:] = np.nan
+
+    @property
+    def flag(self):
+        """Current flag: 1 (not active, also before the first sample), 2 or 3."""
+        return int(self.state[_MON]) if self.state[_MON + 2] else 1
+
+    @property
+    def disturbance(self):
+        """The latest ``d_hat`` (2,) [N m] (NaN before the first sample)."""
+        return self.out[:2].copy()
+
+    def update(self, y, u, t, dt):
+        """Feed the sample ``y`` (3,) and the command ``u`` (2,) at ``t``; return the flag."""
+        y = np.asarray(y, dtype=float).reshape(3)
+        u = np.asarray(u, dtype=float).reshape(2)
+        if not (np.all(np.isfinite(y)) and np.all(np.isfinite(u))):
+            raise ValueError('residual detector: non-finite sample or command; state unchanged')
+        flag = residual_step(self.state, y, u, float(t), float(dt), self.r_var,
+                             self.velocity_noise, self.disturbance_noise, self.thresholds,
+                             self.dwell, self.params, self.out)
+        if flag == 0:
+            raise ValueError('residual detector: the step left the finite numbers; '
+                             'state unchanged')
+        return flag
