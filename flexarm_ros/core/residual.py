@@ -37,7 +37,7 @@ from .model import _outputs_into, accel, accel_jacobian, solve_mass
 from .monitor import monitor_update
 
 __all__ = ['N_AUG', 'STATE_SIZE', 'ResidualDetector', 'measurement_variances',
-           'residual_init', 'residual_series', 'residual_step']
+           'residual_detection', 'residual_init', 'residual_series', 'residual_step']
 
 #: Size of the augmented state ``(q, qdot, d)``.
 N_AUG = 10
@@ -45,6 +45,8 @@ _P0 = 10
 _MON = _P0 + N_AUG * N_AUG
 #: Length of the detector's state array.
 STATE_SIZE = _MON + 3
+#: Least measurement variance [rad^2]: (1e-5 rad)^2, for exact sensors.
+_VAR_FLOOR = 1e-10
 #: Initial standard deviations: angles (from the first sample), modes, rates, d.
 _INIT_STD = (1e-3, 1e-3, 0.05, 0.05, 1.0, 1.0, 2.0, 2.0, 0.5, 0.5)
 
@@ -56,10 +58,10 @@ def measurement_variances(encoder_cpr, tip_noise_std):
     Parameters
     ----------
     encoder_cpr : int
-        Counts per revolution of the encoders (0: not quantized; a 1e-6 rad
+        Counts per revolution of the encoders (0: not quantized; a 1e-5 rad
         floor is taken then).
     tip_noise_std : float
-        Standard deviation of the tip sensor's noise [rad] (a 1e-6 rad floor).
+        Standard deviation of the tip sensor's noise [rad] (a 1e-5 rad floor).
 
     Returns
     -------
@@ -67,8 +69,8 @@ def measurement_variances(encoder_cpr, tip_noise_std):
 
     """
     enc = (2.0 * math.pi / encoder_cpr) ** 2 / 12.0 if encoder_cpr > 0 else 0.0
-    enc = max(enc, 1e-12)
-    return np.array([enc, enc, max(tip_noise_std ** 2, 1e-12)])
+    enc = max(enc, _VAR_FLOOR)
+    return np.array([enc, enc, max(tip_noise_std ** 2, _VAR_FLOOR)])
 
 
 @njit
@@ -319,3 +321,46 @@ class ResidualDetector:
             raise ValueError('residual detector: the step left the finite numbers; '
                              'state unchanged')
         return flag
+
+
+def residual_detection(t, y, u, dt, p, monitor, sensors):
+    """
+    Run the residual detector and the isolation over a run's series.
+
+    Parameters
+    ----------
+    t, y, u : numpy.ndarray
+        Sample times (n,), measured outputs (n, 3) and commands (n, 2).
+    dt : float
+        The step [s].
+    p : FlexarmParams or numpy.record
+        The model the detector assumes (the observer's).
+    monitor : MonitorConfig
+        The scenario's monitor section (``residual_*``).
+    sensors : SensorConfig
+        The scenario's sensors (``encoder_cpr``, ``tip_noise_std``).
+
+    Returns
+    -------
+    dict
+        ``disturbance`` (n, 2) [N m], ``residual_stat`` (n,), ``residual_flag``
+        (n,) int8 (NaN and 0 after a failed step), and ``isolation`` (m, 11)
+        rows of :data:`~flexarm_ros.core.isolation.RESULT_FIELDS`.
+
+    """
+    from .isolation import isolation_series, MIN_FIT, MIN_SLOPE, RATIO
+    n = t.shape[0]
+    d = np.full((n, 2), np.nan)
+    stat = np.full(n, np.nan)
+    flag = np.zeros(n, dtype=np.int8)
+    thresholds = np.asarray(monitor.residual_threshold, dtype=float)
+    r_var = measurement_variances(sensors.encoder_cpr, sensors.tip_noise_std)
+    t = np.ascontiguousarray(t, dtype=float)
+    y = np.ascontiguousarray(y, dtype=float)
+    u = np.ascontiguousarray(u, dtype=float)
+    residual_series(t, y, u, float(dt), r_var, monitor.residual_velocity_noise,
+                    monitor.residual_disturbance_noise, thresholds, monitor.residual_dwell, p,
+                    d, stat, flag)
+    rows = isolation_series(t, flag, stat, d, u, y, monitor.residual_window, thresholds, RATIO,
+                            MIN_SLOPE, MIN_FIT, p)
+    return {'disturbance': d, 'residual_stat': stat, 'residual_flag': flag, 'isolation': rows}
