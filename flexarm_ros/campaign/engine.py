@@ -152,10 +152,12 @@ def run_campaign(spec, runs, out_dir, workers=None, scheduler=None, csv=False,
             n_workers = len(client.scheduler_info().get('workers', {}))
             thr = list(spec.detector.threshold)
             dwell = list(spec.detector.dwell)
+            res = (None if spec.residual is None
+                   else (list(spec.residual.scale), list(spec.residual.dwell)))
             futures = {}
             for run_id, data, facts in todo:
                 fut = client.submit(run_one, run_id, data, thr, dwell, spec.attribution_window,
-                                    facts, key=f'flexarm-run-{spec.name}-{run_id}',
+                                    facts, res, key=f'flexarm-run-{spec.name}-{run_id}',
                                     retries=retries, pure=False)
                 futures[fut] = run_id
             progress = _Progress(len(runs), stream) if stream is not None else None
@@ -205,7 +207,11 @@ def write_tables(out_dir, run_ids=None, csv=False):
     grid = [g for r in results for g in r['grid']]
     paths = {}
     for name, data in (('runs', rows), ('grid', grid)):
-        table = pa.Table.from_pylist(data) if data else pa.table({})
+        # one schema for rows of different columns (the detectors' grid rows differ;
+        # from_pylist would take the first row's keys only): missing values are nulls
+        keys = list(dict.fromkeys(k for row in data for k in row))
+        table = pa.Table.from_pylist([{k: row.get(k) for k in keys} for row in data]) \
+            if data else pa.table({})
         path = os.path.join(out_dir, f'{name}.parquet')
         write_atomic(path, lambda tmp, table=table: pq.write_table(table, tmp))
         paths[name] = path

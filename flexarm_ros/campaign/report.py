@@ -26,7 +26,8 @@ from scipy import stats
 
 from flexarm_ros.cli.output import write_atomic
 
-__all__ = ['roc_points', 'delay_table', 'worst_runs', 'write_report']
+__all__ = ['PAPER_SETTING', 'delay_table', 'detector_rows', 'roc_lines', 'roc_points', 'wilson',
+           'worst_runs', 'write_report']
 
 PAPER_SETTING = (0.05, 1.5)
 
@@ -75,8 +76,14 @@ def _eligible(row):
         and row['event_start'] >= row['convergence_time']
 
 
-def roc_points(grid):
+def detector_rows(grid, detector='paper'):
+    """Return the grid rows of one detector (rows without the column are the paper's)."""
+    return [g for g in grid if g.get('detector', 'paper') == detector]
+
+
+def roc_points(grid, detector='paper'):
     """Per (threshold, dwell): detection rate and false alarms per hour, with intervals."""
+    grid = detector_rows(grid, detector)
     keys = sorted({(g['threshold'], g['dwell']) for g in grid})
     out = []
     for thr, dwell in keys:
@@ -123,9 +130,10 @@ def _group(row):
     return f"fault motor {row['motor']}"
 
 
-def delay_table(grid, setting=PAPER_SETTING):
+def delay_table(grid, setting=PAPER_SETTING, detector='paper'):
     """Tabulate the detection delays at ``setting`` per event group and size class."""
-    rows = [g for g in grid if (g['threshold'], g['dwell']) == setting and _eligible(g)]
+    rows = [g for g in detector_rows(grid, detector)
+            if (g['threshold'], g['dwell']) == setting and _eligible(g)]
     table = {}
     for g in rows:
         table.setdefault((_group(g), _size_class(g)), []).append(g)
@@ -169,8 +177,27 @@ def _save(fig, path_base):
     return out
 
 
-def _plot_roc(points, path_base, setting):
+def _plot_roc(points, path_base, setting, residual=None):
+    """
+    Draw the paper detector's ROC, a curve per dwell; ``residual`` adds the other detector.
+
+    ``residual`` is ``(points, setting)`` of the residual detector (its
+    ``threshold`` the scale of its thresholds), drawn dashed with its setting
+    marked by a diamond.
+    """
     fig, ax = _figure((6.4, 4.4))
+    if residual is not None:
+        for dwell in sorted({p['dwell'] for p in residual[0]}):
+            pts = sorted((p for p in residual[0] if p['dwell'] == dwell),
+                         key=lambda p: p['threshold'])
+            ax.plot([p['false_alarms_per_hour'] for p in pts],
+                    [p['detection_rate'] for p in pts], ls='--', marker='s', ms=3,
+                    label=f'residual, dwell {dwell:g} s (scales '
+                    f"{pts[0]['threshold']:g}..{pts[-1]['threshold']:g})")
+        for p in residual[0]:
+            if (p['threshold'], p['dwell']) == residual[1]:
+                ax.plot([p['false_alarms_per_hour']], [p['detection_rate']], 'D', ms=10,
+                        color='tab:red', zorder=5, label='residual: default setting')
     for dwell in sorted({p['dwell'] for p in points}):
         # a curve per dwell, in threshold order (the flag's dynamics make the false-alarm
         # rate not monotonic in the threshold: the points are joined as they are set)
@@ -191,7 +218,8 @@ def _plot_roc(points, path_base, setting):
     ax.set_ylim(-0.02, 1.02)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7)
-    ax.set_title('ROC over the threshold x dwell grid')
+    ax.set_title('ROC over the threshold x dwell grid' if residual is None
+                 else 'ROC: paper detector (solid) and residual detector (dashed)', fontsize=9)
     return _save(fig, path_base)
 
 
@@ -225,6 +253,23 @@ def _describe(row):
     return f"fault motor {row['motor']} {row['mode']}{extra.get(row['mode'], '')}"
 
 
+def roc_lines(points, setting, mark, first='threshold'):
+    """Return the Markdown table of ROC ``points``, the row of ``setting`` marked ``mark``."""
+    lines = [f'| {first} | dwell [s] | detected / events | rate (95 % CI) | false alarms | '
+             'nominal hours | per hour (95 % CI) | median delay [s] |',
+             '|---|---|---|---|---|---|---|---|']
+    for p in points:
+        tag = f' **({mark})**' if (p['threshold'], p['dwell']) == setting else ''
+        lo, hi = p['detection_rate_ci']
+        flo, fhi = p['false_alarms_per_hour_ci']
+        lines.append(f"| {p['threshold']:g}{tag} | {p['dwell']:g} | {p['detected']} / "
+                     f"{p['events']} | {_fmt(p['detection_rate'])} ({_fmt(lo)}-{_fmt(hi)}) | "
+                     f"{p['false_alarms']} | {p['nominal_hours']:.2f} | "
+                     f"{_fmt(p['false_alarms_per_hour'])} ({_fmt(flo)}-{_fmt(fhi)}) | "
+                     f"{_fmt(p['median_delay'])} |")
+    return lines
+
+
 def write_report(out_dir, setting=PAPER_SETTING):
     """Write ``DIR/report/`` (report.md, figures, worst runs' scenarios); return its path."""
     import yaml
@@ -237,9 +282,16 @@ def write_report(out_dir, setting=PAPER_SETTING):
         setting = min(((p['threshold'], p['dwell']) for p in points),
                       key=lambda s: abs(math.log(s[0] / PAPER_SETTING[0])) + abs(s[1] - 1.5))
     delays = delay_table(grid, setting)
-    worst = worst_runs([g for g in grid if (g['threshold'], g['dwell']) == setting])
+    worst = worst_runs([g for g in detector_rows(grid)
+                        if (g['threshold'], g['dwell']) == setting])
     scen = {r['run_id']: r['scenario'] for r in runs}
-    figs = _plot_roc(points, os.path.join(rep, 'roc'), setting)
+    res_rows = detector_rows(grid, 'residual')
+    residual = None
+    if res_rows:
+        from flexarm_ros.campaign.residual_report import residual_setting
+        res_points = roc_points(grid, 'residual')
+        residual = (res_points, residual_setting(runs, res_points))
+    figs = _plot_roc(points, os.path.join(rep, 'roc'), setting, residual)
     figs += _plot_delays(delays, os.path.join(rep, 'delays'), setting)
     kinds = {}
     for r in runs:
@@ -251,18 +303,7 @@ def write_report(out_dir, setting=PAPER_SETTING):
              f'monitor setting.', '',
              '## ROC (detection rate against false alarms per hour)', '',
              '![ROC](roc.png)', '',
-             '| threshold | dwell [s] | detected / events | rate (95 % CI) | false alarms | '
-             'nominal hours | per hour (95 % CI) | median delay [s] |',
-             '|---|---|---|---|---|---|---|---|']
-    for p in points:
-        mark = ' **(paper)**' if (p['threshold'], p['dwell']) == setting else ''
-        lo, hi = p['detection_rate_ci']
-        flo, fhi = p['false_alarms_per_hour_ci']
-        lines.append(f"| {p['threshold']:g}{mark} | {p['dwell']:g} | {p['detected']} / "
-                     f"{p['events']} | {_fmt(p['detection_rate'])} ({_fmt(lo)}-{_fmt(hi)}) | "
-                     f"{p['false_alarms']} | {p['nominal_hours']:.2f} | "
-                     f"{_fmt(p['false_alarms_per_hour'])} ({_fmt(flo)}-{_fmt(fhi)}) | "
-                     f"{_fmt(p['median_delay'])} |")
+             ] + roc_lines(points, setting, 'paper')
     lines += ['', f'## Detection delays at threshold {setting[0]:g}, dwell {setting[1]:g} s',
               '', '![delays](delays.png)', '',
               '| event | size | detected / runs | median [s] | p90 [s] |', '|---|---|---|---|---|']
@@ -288,7 +329,14 @@ def write_report(out_dir, setting=PAPER_SETTING):
             lines.append(f"| {r['run_id']} | {_describe(r)} | {_fmt(r['detection_delay'])} | "
                          f"{r['false_alarms']} | `flexarm-sim {path}` |")
         lines.append('')
+    if residual is not None:
+        from flexarm_ros.campaign.residual_report import residual_section
+        more, more_figs, res_json = residual_section(runs, grid, rep, residual[0], residual[1],
+                                                     points, setting)
+        lines += more
+        figs += more_figs
     _write_text(os.path.join(rep, 'report.md'), '\n'.join(lines) + '\n')
     with open(os.path.join(rep, 'roc.json'), 'w', encoding='utf-8') as fh:
-        json.dump({'setting': setting, 'points': points, 'delays': delays}, fh, indent=1)
+        json.dump({'setting': setting, 'points': points, 'delays': delays,
+                   'residual': res_json if residual is not None else None}, fh, indent=1)
     return rep, figs

@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from flexarm_ros.campaign.residual import residual_figures
 from flexarm_ros.core.metrics import summarize
 from flexarm_ros.core.monitor import flag_series
 from flexarm_ros.core.scenario import scenario_from_dict
@@ -82,9 +83,13 @@ def setting_figures(summary, duration, attribution_window):
             'nominal_seconds': max(0.0, nominal)}
 
 
-def run_one(run_id, scenario_data, thresholds, dwells, attribution_window, facts=None):
+def run_one(run_id, scenario_data, thresholds, dwells, attribution_window, facts=None,
+            residual=None):
     """
     Simulate one run and compute its figures.
+
+    ``residual`` is ``(scales, dwells)`` of the residual detector's grid
+    (:mod:`flexarm_ros.campaign.residual`), or None to leave it out.
 
     Returns
     -------
@@ -126,7 +131,12 @@ def run_one(run_id, scenario_data, thresholds, dwells, attribution_window, facts
             flag = flag_series(t, eps, float(thr), float(dwell))
             summary = summarize({'t': t, 'flag': flag}, events, scenario.dt,
                                 attribution_window=attribution_window)
-            grid.append(dict(base, threshold=float(thr), dwell=float(dwell),
+            grid.append(dict(base, detector='paper', threshold=float(thr), dwell=float(dwell),
                              **setting_figures(summary, duration, attribution_window)))
+    if residual is not None:
+        rows, floor = residual_figures(series, scenario, sim, base, residual[0], residual[1],
+                                       attribution_window, setting_figures)
+        grid.extend(rows)
+        run_row.update(floor)
     run_row['wall_seconds'] = time.perf_counter() - start  # simulation and grid
     return {'run': run_row, 'grid': grid}

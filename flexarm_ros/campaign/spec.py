@@ -149,6 +149,28 @@ class DetectorGrid(_Model):
         return sorted({float(x) for x in v})
 
 
+class ResidualGrid(_Model):
+    """The residual detector's settings compared: threshold scales x dwells."""
+
+    scale: typing.List[float] = Field([1.0], min_length=1,
+                                      description='multipliers of monitor.residual_threshold')
+    dwell: typing.List[float] = Field([0.05], min_length=1, description='dwell [s]')
+
+    @pydantic.field_validator('scale')
+    @classmethod
+    def _scale(cls, v):
+        if any(not (x > 0 and math.isfinite(x)) for x in v):
+            raise ValueError('scales must be finite and > 0')
+        return sorted({float(x) for x in v})
+
+    @pydantic.field_validator('dwell')
+    @classmethod
+    def _dwell(cls, v):
+        if any(not (x >= 0 and math.isfinite(x)) for x in v):
+            raise ValueError('dwells must be finite and >= 0')
+        return sorted({float(x) for x in v})
+
+
 class ObserverGrid(_Model):
     """Observer settings compared (each combination is a simulation of its own)."""
 
@@ -178,6 +200,8 @@ class CampaignSpec(_Model):
     events: EventDist = EventDist()
     sensors: SensorDist = SensorDist()
     detector: DetectorGrid = DetectorGrid()
+    residual: typing.Optional[ResidualGrid] = Field(
+        None, description="the residual detector's grid (None: not run)")
     observer: ObserverGrid = ObserverGrid()
     model_perturbation: typing.Dict[str, float] = Field(
         {}, description='plant model mismatch: key -> largest relative change (0.05 = '

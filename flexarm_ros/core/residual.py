@@ -18,14 +18,19 @@ Step ``k`` updates with ``y_k`` and then predicts under the command ``u_k``
 held over ``dt``: the mean by one RK4 step, the covariance by the
 second-order transition ``I + A dt + A^2 dt^2 / 2`` of the Jacobian ``A``.
 
-The detection statistic is ``s_k = max_i |d_hat_i| / threshold_i``; the
-residual flag runs the paper's three-valued logic on it
+The detection statistic is ``s_k = max_i |d_hat_i| / b_i`` with the bound
+``b_i = threshold_i + relative u_bar_i``: a model within a few per cent of
+the plant leaves in ``d_hat`` a few per cent of the torques the motion takes,
+so the bound grows with ``u_bar_i``, the command's magnitude low-passed with
+the time constant :data:`U_TAU` (an adaptive threshold; a loss of a share
+``1 - e > relative`` of the torque stays above it). The residual flag runs
+the paper's three-valued logic on ``s``
 (:func:`~flexarm_ros.core.monitor.monitor_update` with the threshold 1), so
 1 -> 2 needs ``s < 1`` for ``dwell``, and 2 -> 3 ``s > 1`` for ``dwell``.
 
 The filter state is one float array (:data:`STATE_SIZE`): ``z`` (10), the
-covariance ``P`` (100, row-major), the monitor's ``(flag, since)`` and a
-started marker; a NaN or infinite update leaves it unchanged.
+covariance ``P`` (100, row-major), the monitor's ``(flag, since)``, a
+started marker and ``u_bar`` (2); a NaN or infinite update leaves it unchanged.
 """
 
 import math
@@ -36,7 +41,7 @@ from ._jit import njit
 from .model import _outputs_into, accel, accel_jacobian, solve_mass
 from .monitor import monitor_update
 
-__all__ = ['N_AUG', 'STATE_SIZE', 'ResidualDetector', 'measurement_variances',
+__all__ = ['N_AUG', 'STATE_SIZE', 'U_TAU', 'ResidualDetector', 'measurement_variances',
            'residual_detection', 'residual_init', 'residual_series', 'residual_step']
 
 #: Size of the augmented state ``(q, qdot, d)``.
@@ -44,7 +49,9 @@ N_AUG = 10
 _P0 = 10
 _MON = _P0 + N_AUG * N_AUG
 #: Length of the detector's state array.
-STATE_SIZE = _MON + 3
+STATE_SIZE = _MON + 5
+#: Time constant of the command's low-passed magnitude ``u_bar`` [s].
+U_TAU = 0.2
 #: Least measurement variance [rad^2]: (1e-5 rad)^2, for exact sensors.
 _VAR_FLOOR = 1e-10
 #: Initial standard deviations: angles (from the first sample), modes, rates, d.
@@ -85,6 +92,8 @@ def residual_init(state, y):
     state[_MON] = 1.0
     state[_MON + 1] = np.nan
     state[_MON + 2] = 1.0
+    state[_MON + 3] = np.nan
+    state[_MON + 4] = np.nan
 
 
 @njit
@@ -194,12 +203,14 @@ def _update(z, pm, y, r_var, p):
 
 
 @njit
-def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, dwell, p, out):
+def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, relative, dwell, p,
+                  out):
     """
     Run one step of the detector in place; return its flag (0: the step failed).
 
-    ``out`` (3,) receives ``(d_hat_1, d_hat_2, s)`` after the update with
-    ``y_k`` (3,); then the filter predicts under ``u_k`` (2,) over ``dt``.
+    ``out`` (5,) receives ``(d_hat_1, d_hat_2, s, b_1, b_2)`` after the update
+    with ``y_k`` (3,) and ``u_k`` (2,) (``b`` the bounds); then the filter
+    predicts under ``u_k`` over ``dt``. ``u_bar`` starts at ``|u|``.
     On the first call (a fresh state) the filter starts at ``y``. A step
     whose results are not finite leaves ``state`` as it was and returns 0.
     """
@@ -210,7 +221,14 @@ def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, dwell, p
     _update(z, pm, y, r_var, p)
     d0 = z[8]
     d1 = z[9]
-    stat = max(abs(d0) / thresholds[0], abs(d1) / thresholds[1])
+    ubar = np.empty(2)
+    a = min(dt / U_TAU, 1.0)
+    for i in range(2):
+        prev = state[_MON + 3 + i]
+        ubar[i] = abs(u[i]) if np.isnan(prev) else prev + a * (abs(u[i]) - prev)
+    b0 = thresholds[0] + relative * ubar[0]
+    b1 = thresholds[1] + relative * ubar[1]
+    stat = max(abs(d0) / b0, abs(d1) / b1)
     _predict(z, pm, u, dt, q_vel, q_dist, p)
     for i in range(N_AUG):
         if not math.isfinite(z[i]):
@@ -222,25 +240,30 @@ def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, dwell, p
         return 0
     state[:N_AUG] = z
     state[_P0:_MON] = pm.ravel()
+    state[_MON + 3] = ubar[0]
+    state[_MON + 4] = ubar[1]
     out[0] = d0
     out[1] = d1
     out[2] = stat
+    out[3] = b0
+    out[4] = b1
     return monitor_update(state[_MON:_MON + 2], stat, t, 1.0, dwell)
 
 
 @njit
-def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, dwell, p, out_d, out_s,
-                    out_flag):
+def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, relative, dwell, p, out_d,
+                    out_s, out_b, out_flag):
     """
     Run the detector over a run's samples; return the number of steps done.
 
     ``t`` (n,), ``y`` (n, 3), ``u`` (n, 2); writes ``d_hat`` into ``out_d``
-    (n, 2), the statistic into ``out_s`` (n,) and the flag into ``out_flag``
-    (n,). The steps are :func:`residual_step`, as the monitor node runs them;
-    it stops at the first sample with a non-finite input or a failed step.
+    (n, 2), the statistic into ``out_s`` (n,), the bounds into ``out_b``
+    (n, 2) and the flag into ``out_flag`` (n,). The steps are
+    :func:`residual_step`, as the monitor node runs them; it stops at the
+    first sample with a non-finite input or a failed step.
     """
     state = np.zeros(STATE_SIZE)
-    res = np.empty(3)
+    res = np.empty(5)
     for k in range(t.shape[0]):
         ok = True
         for i in range(3):
@@ -252,12 +275,14 @@ def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, dwell, p, out
         if not ok:
             return k
         flag = residual_step(state, y[k], u[k], t[k], dt, r_var, q_vel, q_dist, thresholds,
-                             dwell, p, res)
+                             relative, dwell, p, res)
         if flag == 0:
             return k
         out_d[k, 0] = res[0]
         out_d[k, 1] = res[1]
         out_s[k] = res[2]
+        out_b[k, 0] = res[3]
+        out_b[k, 1] = res[4]
         out_flag[k] = flag
     return t.shape[0]
 
@@ -278,19 +303,23 @@ class ResidualDetector:
         Measurement variances (3,) (:func:`measurement_variances`).
     velocity_noise, disturbance_noise : float
         Process noise intensities, > 0.
+    relative : float, optional
+        Growth of the bounds with the low-passed command magnitude (>= 0).
 
     """
 
-    def __init__(self, params, thresholds, dwell, r_var, velocity_noise, disturbance_noise):
+    def __init__(self, params, thresholds, dwell, r_var, velocity_noise, disturbance_noise,
+                 relative=0.0):
         self.params = params
         self.thresholds = np.asarray(thresholds, dtype=float).reshape(2)
         self.r_var = np.asarray(r_var, dtype=float).reshape(3)
         self.dwell = float(dwell)
         self.velocity_noise = float(velocity_noise)
         self.disturbance_noise = float(disturbance_noise)
+        self.relative = float(relative)
         if not (np.all(np.isfinite(self.thresholds)) and np.all(self.thresholds > 0.0)):
             raise ValueError(f'thresholds: must be finite and > 0, got {thresholds!r}')
-        self.out = np.zeros(3)
+        self.out = np.zeros(5)
         self.reset()
 
     def reset(self):
@@ -316,7 +345,7 @@ class ResidualDetector:
             raise ValueError('residual detector: non-finite sample or command; state unchanged')
         flag = residual_step(self.state, y, u, float(t), float(dt), self.r_var,
                              self.velocity_noise, self.disturbance_noise, self.thresholds,
-                             self.dwell, self.params, self.out)
+                             self.relative, self.dwell, self.params, self.out)
         if flag == 0:
             raise ValueError('residual detector: the step left the finite numbers; '
                              'state unchanged')
@@ -343,8 +372,9 @@ def residual_detection(t, y, u, dt, p, monitor, sensors):
     Returns
     -------
     dict
-        ``disturbance`` (n, 2) [N m], ``residual_stat`` (n,), ``residual_flag``
-        (n,) int8 (NaN and 0 after a failed step), and ``isolation`` (m, 11)
+        ``disturbance`` (n, 2) [N m], ``residual_stat`` (n,), ``residual_bound``
+        (n, 2) [N m], ``residual_flag`` (n,) int8 (NaN and 0 after a failed
+        step), and ``isolation`` (m, 11)
         rows of :data:`~flexarm_ros.core.isolation.RESULT_FIELDS`.
 
     """
@@ -352,6 +382,7 @@ def residual_detection(t, y, u, dt, p, monitor, sensors):
     n = t.shape[0]
     d = np.full((n, 2), np.nan)
     stat = np.full(n, np.nan)
+    bound = np.full((n, 2), np.nan)
     flag = np.zeros(n, dtype=np.int8)
     thresholds = np.asarray(monitor.residual_threshold, dtype=float)
     r_var = measurement_variances(sensors.encoder_cpr, sensors.tip_noise_std)
@@ -359,8 +390,9 @@ def residual_detection(t, y, u, dt, p, monitor, sensors):
     y = np.ascontiguousarray(y, dtype=float)
     u = np.ascontiguousarray(u, dtype=float)
     residual_series(t, y, u, float(dt), r_var, monitor.residual_velocity_noise,
-                    monitor.residual_disturbance_noise, thresholds, monitor.residual_dwell, p,
-                    d, stat, flag)
+                    monitor.residual_disturbance_noise, thresholds, monitor.residual_relative,
+                    monitor.residual_dwell, p, d, stat, bound, flag)
     rows = isolation_series(t, flag, stat, d, u, y, monitor.residual_window, thresholds, RATIO,
                             MIN_SLOPE, MIN_FIT, p)
-    return {'disturbance': d, 'residual_stat': stat, 'residual_flag': flag, 'isolation': rows}
+    return {'disturbance': d, 'residual_stat': stat, 'residual_bound': bound,
+            'residual_flag': flag, 'isolation': rows}

@@ -283,6 +283,11 @@ SETTINGS = (
             '(from the nominal noise floor: bench/residual_floor.py)', unit='N m',
             kind='double_array', lo=0.0, strict=True, length=2, nodes=('monitor',),
             scenario='monitor.residual_threshold', shared='monitor.residual_threshold'),
+    Setting('monitor.residual_relative', None,
+            'Residual detector: growth of each bound with the low-passed magnitude of its '
+            "motor's command (the model's relative error: the bound is threshold + "
+            'relative x |u| low-passed)', kind='double', lo=0.0, hi=BIG, nodes=('monitor',),
+            scenario='monitor.residual_relative', shared='monitor.residual_relative'),
     Setting('monitor.residual_dwell', None,
             'Residual detector: dwell time of its flag switches', unit='s', kind='double',
             lo=0.0, hi=MAX_DURATION, nodes=('monitor',), scenario='monitor.residual_dwell',
