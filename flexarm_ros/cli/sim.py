@@ -43,6 +43,8 @@ __all__ = ['PROG', 'build_parser', 'main', 'run_settings', 'save_series', 'serie
 PROG = 'flexarm-sim'
 #: Suffixes accepted by ``--save``.
 SAVE_FORMATS = ('.npz', '.csv')
+#: Series with rows per run, not per sample (left out of a CSV file).
+PER_RUN = ('isolation',)
 
 
 def build_parser():
@@ -108,7 +110,9 @@ def save_series(series, path):
 
     The CSV file has one header row (``t,x0,...,x7,xhat0,...``, see
     :func:`series_columns`) and one row per sample; integer and boolean
-    series are written as integers. The file is written whole or not at all
+    series are written as integers; the residual detector's ``isolation``
+    decisions (:data:`PER_RUN`, a few rows per run, not one per sample) go
+    to an ``.npz`` and to the summary only. The file is written whole or not at all
     (:func:`~flexarm_ros.cli.output.write_atomic`).
 
     Raises
@@ -127,6 +131,7 @@ def save_series(series, path):
         return
     if suffix != '.csv':
         raise ValueError(f'--save: expected a .npz or .csv file, got {path!r}')
+    series = {k: v for k, v in series.items() if k not in PER_RUN}
     names, matrix = series_columns(series)
     fmt = []
     for key, val in series.items():

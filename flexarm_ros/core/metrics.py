@@ -23,7 +23,8 @@ Events may be given as the scenario's dataclasses
 :class:`~flexarm_ros.core.perturbations.Collision`) or as plain dicts of the
 scenario-file schema (``type``, ``start``, ``end``, ...).
 
-The module needs numpy only.
+The module needs numpy only (and :mod:`~flexarm_ros.core.isolation` for a
+run with isolation decisions).
 """
 
 import math
@@ -222,8 +223,13 @@ def summarize(series, events, dt, scenario_name='', settings=None,
         it), ``error_samples`` and ``error_samples_missing`` (``tracking``,
         ``estimation``: the samples of the window used, and those left out
         because a value is NaN or infinite, e.g. missing from a recording),
-        ``dls_fraction`` and ``lambda_min`` (``min``, ``median``). Times are
-        in seconds.
+        ``dls_fraction`` and ``lambda_min`` (``min``, ``median``); with the
+        residual detector's series (``residual_flag``, and ``isolation``
+        rows), ``residual``: its ``flag_switches``, ``convergence_time``,
+        ``false_alarms``, ``events`` (``kind``, ``start``, ``detected``,
+        ``detection_time``, ``detection_delay``, by the same attribution) and
+        ``isolation`` (per decision its fields, ``class_name`` and
+        ``description``). Times are in seconds.
 
     """
     if not dt > 0.0:
@@ -239,24 +245,7 @@ def summarize(series, events, dt, scenario_name='', settings=None,
 
     convergence = next((s['t'] for s in switches if s['from'] == 1 and s['to'] == 2), None)
 
-    # Attribution of the 2 -> 3 switches.
-    detections = [None] * len(records)
-    false_alarms = []
-    for i, sw in enumerate(switches):
-        if not (sw['from'] == 2 and sw['to'] == 3):
-            continue
-        ts = sw['t']
-        owner = None
-        for j, rec in enumerate(records):
-            if rec['start'] <= ts and detections[j] is None \
-                    and ts <= rec['end'] + attribution_window:
-                owner = j  # records are sorted by start: the last match is the latest
-        if owner is None:
-            false_alarms.append(ts)
-            continue
-        recovery = next((s['t'] for s in switches[i + 1:] if s['from'] == 3 and s['to'] == 2),
-                        None)
-        detections[owner] = (ts, recovery)
+    detections, false_alarms = _attribute(switches, records, attribution_window)
 
     first_start = records[0]['start'] if records else math.inf
     before = t < first_start
@@ -292,7 +281,66 @@ def summarize(series, events, dt, scenario_name='', settings=None,
     }
     summary.update(_errors(series, t, convergence, first_start, t_end))
     summary.update(_observer_stats(series))
+    if 'residual_flag' in series:
+        summary['residual'] = _residual_summary(series, t, records, attribution_window)
     return _jsonable(summary)
+
+
+def _attribute(switches, records, attribution_window):
+    """
+    Attribute the 2 -> 3 switches to the events (see the module docstring).
+
+    Returns
+    -------
+    detections : list
+        Per record, ``(switch time, recovery time or None)`` or None.
+    false_alarms : list of float
+        The times of the switches no event claims.
+
+    """
+    detections = [None] * len(records)
+    false_alarms = []
+    for i, sw in enumerate(switches):
+        if not (sw['from'] == 2 and sw['to'] == 3):
+            continue
+        ts = sw['t']
+        owner = None
+        for j, rec in enumerate(records):
+            if rec['start'] <= ts and detections[j] is None \
+                    and ts <= rec['end'] + attribution_window:
+                owner = j  # records are sorted by start: the last match is the latest
+        if owner is None:
+            false_alarms.append(ts)
+            continue
+        recovery = next((s['t'] for s in switches[i + 1:] if s['from'] == 3 and s['to'] == 2),
+                        None)
+        detections[owner] = (ts, recovery)
+    return detections, false_alarms
+
+
+def _residual_summary(series, t, records, attribution_window):
+    """Summarize the residual detector: switches, detections and isolation decisions."""
+    flag = np.asarray(series['residual_flag']).reshape(-1)
+    switches = flag_switches(t, flag)
+    detections, false_alarms = _attribute(switches, records, attribution_window)
+    events = []
+    for rec, det in zip(records, detections):
+        events.append({'kind': rec['kind'], 'start': rec['start'], 'detected': det is not None,
+                       'detection_time': None if det is None else det[0],
+                       'detection_delay': None if det is None else det[0] - rec['start']})
+    decisions = []
+    rows = series.get('isolation')
+    if rows is not None and len(rows):
+        from .isolation import CLASSES, describe, RESULT_FIELDS
+        for row in np.asarray(rows, dtype=float).reshape(-1, len(RESULT_FIELDS)):
+            result = dict(zip(RESULT_FIELDS, (float(v) for v in row)))
+            decisions.append(dict(result, class_name=CLASSES.get(int(result['class']), '?'),
+                                  description=describe(result)))
+    return {'flag_switches': switches,
+            'convergence_time': next((s['t'] for s in switches
+                                      if s['from'] == 1 and s['to'] == 2), None),
+            'false_alarms': {'count': len(false_alarms), 'times': false_alarms},
+            'events': events, 'isolation': decisions}
 
 
 def _errors(series, t, convergence, first_start, t_end):
@@ -440,7 +488,7 @@ def format_summary(summary):
     events = s.get('events') or []
     if not events:
         lines.append('events: none')
-        return '\n'.join(lines)
+        return '\n'.join(lines + _residual_lines(s.get('residual')))
     lines.append('events (times in s; flag3 = apparent duration, real = inside the run):')
     width = max(len(e['description']) for e in events)
     header = (f"  {'#':>2}  {'kind':<14}  {'description':<{width}}  {'start':>7}  "
@@ -452,4 +500,21 @@ def format_summary(summary):
             f"  {i:>2}  {e['kind']:<14}  {e['description']:<{width}}  {_f(e['start']):>7}  "
             f"{_f(e['end'], none='inf'):>7}  {det:>8}  {_f(e['detection_delay']):>7}  "
             f"{_f(e['flag3_duration']):>7}  {_f(e['real_duration']):>7}")
-    return '\n'.join(lines)
+    return '\n'.join(lines + _residual_lines(s.get('residual')))
+
+
+def _residual_lines(res):
+    """Lines of the residual detector's part of a summary (none without it)."""
+    if not res:
+        return []
+    switches = res.get('flag_switches') or []
+    text = ', '.join(f"{sw['from']}->{sw['to']} at {_f(sw['t'])} s" for sw in switches)
+    lines = [f"residual detector: flag switches {text or 'none'}; false alarms "
+             f"{(res.get('false_alarms') or {}).get('count', 0)}"]
+    for i, e in enumerate(res.get('events') or [], 1):
+        det = (f"detected at {_f(e['detection_time'])} s (delay {_f(e['detection_delay'])} s)"
+               if e['detected'] else 'not detected')
+        lines.append(f"  event {i} ({e['kind']}, start {_f(e['start'])} s): {det}")
+    for d in res.get('isolation') or []:
+        lines.append(f"  isolation at {_f(d['time'])} s: {d['description']}")
+    return lines

@@ -12,6 +12,15 @@ Step ``k`` (time ``t_k = k dt``), in the order the node graph also follows:
 The loop is one numba kernel run over chunks of steps (progress is reported
 between chunks); it calls the same step kernels as the nodes.
 
+With the residual detector (``monitor.detector`` ``residual`` or ``both``,
+:mod:`~flexarm_ros.core.residual`), :meth:`Simulation.run` adds the series
+:data:`RESIDUAL_SERIES` and the isolation decisions (``isolation``, rows of
+:data:`~flexarm_ros.core.isolation.RESULT_FIELDS`), computed after the loop
+from its ``t``, ``y`` and ``u`` with the observer's model
+(:func:`~flexarm_ros.core.residual.residual_detection`): exact, since the
+detector does not feed back into the loop. The paper's detector runs in any
+case (its ``epsilon`` and ``flag`` are part of the loop).
+
 Before the series are allocated, :func:`check_series_memory` compares their
 size (:func:`series_bytes`) with :data:`MEMORY_FRACTION` of the available
 memory (``MemAvailable`` of ``/proc/meminfo``, or the free physical pages,
@@ -35,9 +44,11 @@ from .observer import _observer_step_ws, _observer_workspace, FIELDS
 from .params import params_scalar
 from .perturbations import perturbations_from_events, PerturbationSet
 from .plant import _plant_step_into
+from .residual import residual_detection
 from .sensors import _sense_into, SensorModel
 
-__all__ = ['MEMORY_FRACTION', 'MEMORY_LIMIT_ENV', 'MemoryLimitError', 'SERIES',
+__all__ = ['MEMORY_FRACTION', 'MEMORY_LIMIT_ENV', 'MemoryLimitError', 'RESIDUAL_SERIES',
+           'SERIES',
            'SimulationError', 'Simulation', 'available_memory', 'check_series_memory',
            'run_loop', 'series_bytes']
 
@@ -46,10 +57,15 @@ SERIES = {
     't': (), 'x': (8,), 'xhat': (8,), 'y': (3,), 'u': (2,), 'u_motor': (2,),
     'u_ext': (2,), 'ref': (4,), 'epsilon': (), 'flag': (), 'lambda_min': (), 'dls': (),
 }
+#: The per-sample series of the residual detector (added with ``monitor.detector``
+#: ``residual`` or ``both``): ``d_hat`` [N m], its statistic and its flag.
+RESIDUAL_SERIES = {'disturbance': (2,), 'residual_stat': (), 'residual_flag': ()}
+#: Detectors that add :data:`RESIDUAL_SERIES`.
+RESIDUAL_DETECTORS = ('residual', 'both')
 
 
 #: Bytes per value of each series (float64 but for ``flag`` int8 and ``dls`` bool).
-_ITEMSIZE = {'flag': 1, 'dls': 1}
+_ITEMSIZE = {'flag': 1, 'dls': 1, 'residual_flag': 1}
 #: Share of the available memory that the series of one run may take (the
 #: rest is for their copies: ``--save``, figures, a re-run).
 MEMORY_FRACTION = 0.5
@@ -66,9 +82,10 @@ class MemoryLimitError(ValueError):
     """The series of a run would not fit in the memory allowed for them."""
 
 
-def series_bytes(n):
-    """Bytes of the :data:`SERIES` of ``n`` samples."""
-    per_sample = sum(_ITEMSIZE.get(k, 8) * math.prod(s) for k, s in SERIES.items())
+def series_bytes(n, residual=False):
+    """Bytes of the :data:`SERIES` (with :data:`RESIDUAL_SERIES` if ``residual``) of n samples."""
+    shapes = dict(SERIES, **(RESIDUAL_SERIES if residual else {}))
+    per_sample = sum(_ITEMSIZE.get(k, 8) * math.prod(s) for k, s in shapes.items())
     return int(n) * per_sample
 
 
@@ -130,7 +147,7 @@ def _memory_limit():
                                      f'{avail / 1e9:.3g} GB; {MEMORY_LIMIT_ENV} sets it')
 
 
-def check_series_memory(n, dt, what='the run'):
+def check_series_memory(n, dt, what='the run', residual=False):
     """
     Refuse a run whose series would not fit in memory, before allocating them.
 
@@ -142,6 +159,8 @@ def check_series_memory(n, dt, what='the run'):
         Sampling step [s] (for the message).
     what : str, optional
         What is checked, to start the message.
+    residual : bool, optional
+        Count the residual detector's series too.
 
     Returns
     -------
@@ -155,7 +174,7 @@ def check_series_memory(n, dt, what='the run'):
         message names dt, the duration, the estimate and the limit.
 
     """
-    need = series_bytes(n)
+    need = series_bytes(n, residual)
     limit, how = _memory_limit()
     if limit is not None and need > limit:
         raise MemoryLimitError(
@@ -255,12 +274,16 @@ class Simulation:
     plant_params : FlexarmParams, optional
         The plant's own model (model mismatch); ``params`` stays the model
         of the observer and the controller. Default: ``params``.
+    residual : MonitorConfig, optional
+        The residual detector's settings (``residual_*`` of a scenario's
+        monitor section): run it after the loop (see the module docstring).
+        Default: None (the paper's detector only).
 
     """
 
     def __init__(self, params, x0, xhat0=None, duration=40.0, dt=1e-3, controller=None,
                  observer=None, monitor=None, sensors=None, perturbations=None,
-                 integrator='rk4', name='run', plant_params=None):
+                 integrator='rk4', name='run', plant_params=None, residual=None):
         self.p = params
         self.plant_params = params if plant_params is None else plant_params
         self.x0 = np.asarray(x0, dtype=float).reshape(8)
@@ -284,6 +307,7 @@ class Simulation:
                              f'got {integrator!r}')
         self.integrator = integrator
         self.name = name
+        self.residual = residual
 
     @classmethod
     def from_scenario(cls, scenario, integrator='rk4'):
@@ -304,7 +328,9 @@ class Simulation:
                    controller, observer, monitor, sensors,
                    perturbations_from_events(scenario.events), integrator, scenario.name,
                    plant_params=(None if scenario.plant_model_values is None
-                                 else scenario.plant_model))
+                                 else scenario.plant_model),
+                   residual=(scenario.monitor if scenario.monitor.detector in RESIDUAL_DETECTORS
+                             else None))
 
     def check_memory(self):
         """
@@ -320,7 +346,8 @@ class Simulation:
         MemoryLimitError
 
         """
-        return check_series_memory(self.n_steps, self.dt, what=self.name)
+        return check_series_memory(self.n_steps, self.dt, what=self.name,
+                                   residual=self.residual is not None)
 
     @property
     def events(self):
@@ -330,6 +357,9 @@ class Simulation:
     def run(self, progress=None, chunk_seconds=1.0):
         """
         Run the whole loop; returns a dict of arrays keyed as :data:`SERIES`.
+
+        With the residual detector, also :data:`RESIDUAL_SERIES` and
+        ``isolation`` (m, 11): its decisions (:meth:`residual_series`).
 
         Parameters
         ----------
@@ -382,6 +412,7 @@ class Simulation:
                 series['epsilon'], series['flag'], series['lambda_min'], series['dls'])
             if k_stop < k1:
                 cut = {key: val[:k_stop + 1] for key, val in series.items()}
+                cut.update(self.residual_series(cut))
                 err = SimulationError(
                     f'{self.name}: state or estimate became non-finite after '
                     f't = {k_stop * self.dt:.3f} s (observer {obs["field"]}, '
@@ -395,7 +426,30 @@ class Simulation:
         self.final_estimate = xh
         if progress is not None and not callable(progress):
             progress.write('\n')
+        series.update(self.residual_series(series))
         return series
+
+    def residual_series(self, series):
+        """
+        Run the residual detector over a run's series (none without it).
+
+        Parameters
+        ----------
+        series : dict of numpy.ndarray
+            ``t``, ``y`` and ``u`` of the run (or of its first samples).
+
+        Returns
+        -------
+        dict
+            :data:`RESIDUAL_SERIES` and ``isolation``
+            (:func:`~flexarm_ros.core.residual.residual_detection`), or an
+            empty dict when the run has no residual detector.
+
+        """
+        if self.residual is None:
+            return {}
+        return residual_detection(series['t'], series['y'], series['u'], self.dt,
+                                  params_scalar(self.p), self.residual, self.sensors)
 
 
 def _report(progress, fraction, name):
