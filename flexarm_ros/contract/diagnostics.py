@@ -4,7 +4,9 @@ The graph's ``/diagnostics`` statuses: names, levels, key-values, builders.
 One builder per node's status content (:func:`plant_status`,
 :func:`observer_status`, :func:`controller_status`, :func:`monitor_status`),
 used by the nodes and by ``flexarm-sim --record`` alike, and
-:func:`diagnostic_array`, the ``DiagnosticArray`` of one status.
+:func:`diagnostic_array`, the ``DiagnosticArray`` of one status; and the
+residual detector's isolation decisions on ``monitor/isolation``
+(:func:`isolation_status`, read back by :func:`isolation_result`).
 """
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -12,6 +14,7 @@ import numpy as np
 
 from flexarm_ros.contract.stamps import stamp_from_ns
 from flexarm_ros.contract.topics import NAMESPACE, normalize_namespace
+from flexarm_ros.core.isolation import describe, RESULT_FIELDS
 
 __all__ = [
     'COMPONENTS',
@@ -20,9 +23,12 @@ __all__ = [
     'diagnostic_array',
     'format_value',
     'hardware_id',
+    'isolation_result',
+    'isolation_status',
     'monitor_status',
     'observer_status',
     'plant_status',
+    'residual_status',
     'status_name',
 ]
 
@@ -149,3 +155,43 @@ def monitor_status(flag, epsilon, threshold, dwell, samples, resets, counters=No
     for key, value in (counters or {}).items():
         values[key] = value
     return values
+
+
+def residual_status(flag, disturbance, stat, thresholds, dwell, decisions):
+    """Key-values the residual detector adds to the monitor's status."""
+    return {'residual_flag': int(flag), 'residual_d1': float(disturbance[0]),
+            'residual_d2': float(disturbance[1]), 'residual_stat': float(stat),
+            'residual_threshold_1': float(thresholds[0]),
+            'residual_threshold_2': float(thresholds[1]), 'residual_dwell': float(dwell),
+            'isolation_decisions': int(decisions)}
+
+
+def isolation_status(namespace, result):
+    """
+    Build the ``monitor/isolation`` status of one isolation decision.
+
+    Parameters
+    ----------
+    namespace : str
+        Namespace of the arm (name and ``hardware_id`` as the monitor's status).
+    result : dict
+        The decision (:attr:`~flexarm_ros.core.isolation.Isolator.result`).
+
+    Returns
+    -------
+    diagnostic_msgs.msg.DiagnosticStatus
+        Level WARN, message :func:`~flexarm_ros.core.isolation.describe`,
+        values the :data:`~flexarm_ros.core.isolation.RESULT_FIELDS` (``repr``
+        of the floats: exact).
+
+    """
+    status = DiagnosticStatus(level=DiagnosticStatus.WARN, name=status_name(namespace, 'monitor'),
+                              message=describe(result), hardware_id=hardware_id(namespace))
+    status.values = [KeyValue(key=k, value=repr(float(result[k]))) for k in RESULT_FIELDS]
+    return status
+
+
+def isolation_result(status):
+    """Return the decision (dict of the RESULT_FIELDS) carried by an isolation status."""
+    values = {kv.key: kv.value for kv in status.values}
+    return {k: float(values.get(k, 'nan')) for k in RESULT_FIELDS}

@@ -23,6 +23,7 @@ __all__ = [
     'DEEP_SENSOR_QOS',
     'DIAGNOSTICS_QOS',
     'EVENTS_QOS',
+    'ISOLATION_QOS',
     'JOINTS',
     'LAYOUTS',
     'MARKERS_QOS',
@@ -69,6 +70,16 @@ class Topics:
     #: epsilon and flag with the stamp of the sample they answer (JointState,
     #: names ``epsilon``, ``flag``; position = [epsilon, flag]).
     MONITOR_STAMPED = 'monitor/stamped'
+    #: The residual detector (``monitor.detector`` residual or both): the estimated
+    #: disturbance torques ``d_hat`` [N m] as the effort of the two joints, with
+    #: the stamp of the sample.
+    DISTURBANCE = 'monitor/disturbance'
+    #: The residual detector's flag (1, 2, 3; no stamp, as ``monitor/flag``).
+    RESIDUAL_FLAG = 'monitor/residual_flag'
+    #: The isolation decisions (``diagnostic_msgs/DiagnosticStatus``, level WARN,
+    #: message :func:`~flexarm_ros.core.isolation.describe`, values the
+    #: :data:`~flexarm_ros.core.isolation.RESULT_FIELDS`), one per decision.
+    ISOLATION = 'monitor/isolation'
     #: The arm drawn for Foxglove and RViz (``visualization_msgs/MarkerArray``,
     #: :mod:`flexarm_ros.contract.markers`).
     MARKERS = 'markers'
@@ -112,6 +123,11 @@ MARKERS_QOS = COMMAND_QOS
 EVENTS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: ``monitor/isolation``: reliable, transient local, keep last 10 (a few decisions
+#: per run; a late joiner gets the latest).
+ISOLATION_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                           reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 #: Byte layouts of the per-sample JointState topics.
 LAYOUTS = {
@@ -124,6 +140,7 @@ LAYOUTS = {
     Topics.REFERENCE: JointStateLayout(JOINTS, position=2, velocity=2),
     Topics.APPLIED_TORQUE: JointStateLayout(JOINTS, effort=2),
     Topics.MONITOR_STAMPED: JointStateLayout(MONITOR_STAMPED_NAMES, position=2),
+    Topics.DISTURBANCE: JointStateLayout(JOINTS, effort=2),
 }
 
 #: One topic of the graph.
@@ -167,6 +184,10 @@ TOPICS = collections.OrderedDict((spec.name, spec) for spec in (
     _spec(Topics.EPSILON, 'std_msgs/msg/Float64', COMMAND_PUB_QOS, ('monitor',), False),
     _spec(Topics.FLAG, 'std_msgs/msg/UInt8', COMMAND_PUB_QOS, ('monitor',), False),
     _spec(Topics.MONITOR_STAMPED, _JS, COMMAND_PUB_QOS, ('monitor',)),
+    _spec(Topics.DISTURBANCE, _JS, COMMAND_PUB_QOS, ('monitor',)),
+    _spec(Topics.RESIDUAL_FLAG, 'std_msgs/msg/UInt8', COMMAND_PUB_QOS, ('monitor',), False),
+    _spec(Topics.ISOLATION, 'diagnostic_msgs/msg/DiagnosticStatus', ISOLATION_QOS,
+          ('monitor',), False),
     _spec(Topics.APPLIED_TORQUE, _JS, COMMAND_PUB_QOS, ('plant',)),
     _spec(Topics.EVENTS, 'std_msgs/msg/String', EVENTS_QOS, ('plant', 'injector'), False),
     _spec(Topics.MARKERS, 'visualization_msgs/msg/MarkerArray', MARKERS_QOS, ('markers',),
