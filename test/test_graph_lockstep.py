@@ -19,6 +19,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 import yaml
 
+from flexarm_ros.contract.diagnostics import isolation_result
+from flexarm_ros.contract.topics import ISOLATION_QOS
+from flexarm_ros.core.isolation import RESULT_FIELDS
 from flexarm_ros.core.params import DEFAULT_CONFIG, load_config
 from flexarm_ros.core.scenario import apply_overrides, load_scenario
 from flexarm_ros.core.simulator import Simulation
@@ -38,6 +41,10 @@ ARM2 = ['initial_state=[0.2, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]', 'monitor.thres
         'plant_model={J1: "+5 %", f2: "-4 %"}']
 
 
+#: Collected JointState keys whose values are the effort.
+EFFORT_KEYS = ('u', 'd')
+
+
 def offline(scenario):
     return Simulation.from_scenario(scenario).run()
 
@@ -49,7 +56,7 @@ def _scenario(*extra):
 class Graph:
     """Observer, controller, monitor and a collector, then the plant, in one namespace."""
 
-    def __init__(self, ros, scenario, params_path, namespace=None):
+    def __init__(self, ros, scenario, params_path, namespace=None, extra=None):
         self.scenario = scenario
         self.per_node = scenario_parameters(scenario)
         write_params_file(params_path, self.per_node, namespace or 'flexarm')
@@ -64,6 +71,7 @@ class Graph:
             'eps': (Float64, 'monitor/epsilon', COMMAND_QOS),
             'flag': (UInt8, 'monitor/flag', COMMAND_QOS),
             'diag': (DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS),
+            **(extra or {}),
         }, name='collector', namespace=self.ns))
         self.observer = ros.add(ObserverNode(context=ros.context, cli_args=args))
         self.controller = ros.add(ControllerNode(context=ros.context, cli_args=args))
@@ -104,7 +112,8 @@ class Graph:
         n, dt = self.scenario.n_steps, self.scenario.dt
         by_stamp = {}
         for msg in self.collector.get(key):
-            value = np.r_[msg.position, msg.velocity] if key != 'u' else np.array(msg.effort)
+            value = (np.array(msg.effort) if key in EFFORT_KEYS
+                     else np.r_[msg.position, msg.velocity])
             by_stamp[ns_from_stamp(msg.header.stamp)] = value
         missing = [k for k in range(n) if stamp_ns(k, dt) not in by_stamp]
         assert not missing, f'{self.ns}: {len(missing)} samples of {key} missing: {missing[:5]}'
@@ -206,6 +215,32 @@ def test_one_graph_matches_the_offline_run(ros, cleanup, tmp_path, record_proper
     # after the run the plant stays alive and answers requests
     assert graph.plant.complete and graph.plant.plant.k == sc.n_steps
     assert graph.plant.get_parameter('duration').value == 2.0
+
+
+def test_residual_detector_matches_the_offline_run(ros, cleanup, tmp_path):
+    """The monitor's d_hat, residual flag and isolation equal the offline series."""
+    sc = _scenario(*OVERRIDES, 'monitor.detector=residual')
+    ref = offline(sc)
+    assert set(ref['residual_flag'].tolist()) == {1, 2, 3} and len(ref['isolation'])
+    graph = Graph(ros, sc, tmp_path / 'graph.yaml', extra={
+        'd': (JointState, 'monitor/disturbance', COMMAND_QOS),
+        'rflag': (UInt8, 'monitor/residual_flag', COMMAND_QOS),
+        'iso': (DiagnosticStatus, 'monitor/isolation', ISOLATION_QOS)})
+    graph.wait_done(ros)
+    n = sc.n_steps
+    wait_for(lambda: graph.collector.count('d') >= n and graph.collector.count('rflag') >= n,
+             30.0, 'the residual detector to answer every sample')
+    graph.check_against(ref)
+    diff = np.max(np.abs(graph.series('d') - ref['disturbance']))
+    assert diff <= 1e-9, f'max |d_hat - offline| = {diff:.3g}'
+    assert [m.data for m in graph.collector.get('rflag')] == ref['residual_flag'].tolist()
+    decisions = [isolation_result(m) for m in graph.collector.get('iso')]
+    # the node's times are the stamps / 1e9, the offline ones k dt: equal to rounding
+    got = np.array([[r[k] for k in RESULT_FIELDS] for r in decisions])
+    assert got.shape == ref['isolation'].shape
+    assert np.array_equal(np.isnan(got), np.isnan(ref['isolation']))
+    assert np.nanmax(np.abs(got - ref['isolation'])) <= 1e-9
+    assert graph.monitor.rejected == 0 and graph.monitor.decisions == len(ref['isolation'])
 
 
 @pytest.mark.slow

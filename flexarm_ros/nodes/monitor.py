@@ -29,6 +29,18 @@ the estimate stream restarts, as the data show it and not on one message:
   a row (:class:`~flexarm_ros.core.pairing.StreamGuard`); a stray message
   is held and dropped (counted ``unconfirmed_jumps``).
 
+With ``monitor.detector`` ``residual`` or ``both``, the node also runs the
+residual detector and the isolation (:class:`~flexarm_ros.core.residual.ResidualDetector`,
+:class:`~flexarm_ros.core.isolation.Isolator`, with the observer's model and
+``dt``): it pairs ``encoders``, ``tip_deflection/stamped`` (``y_k``) and
+``torque_command`` (``u_k``) by stamp, steps the detector once per sample, and
+publishes ``monitor/disturbance`` (``d_hat`` as the effort, stamped),
+``monitor/residual_flag`` and, once per decision, ``monitor/isolation``; its
+figures join the monitor's status. The paper's detector runs as ever (and
+alone, with no further subscription, for ``paper``). A non-finite sample
+or command is logged and dropped, the detector's state unchanged. A time
+restart resets it too (an observer restart does not concern it).
+
 (rclpy's EventsExecutor passes no message info, so the writer of a sample
 is not known; the matched event and the gap stand in for it.) Each reset is
 logged, counted (``resets`` on ``/diagnostics``), and the next sample
@@ -37,19 +49,27 @@ publishes flag 1.
 
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
 from rclpy.event_handler import SubscriptionEventCallbacks
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 
 from flexarm_ros.contract.codec import encode_float64, encode_uint8, MessageError
-from flexarm_ros.contract.diagnostics import FLAG_STATUS, monitor_status
+from flexarm_ros.contract.diagnostics import (
+    FLAG_STATUS, isolation_status, monitor_status, residual_status)
 from flexarm_ros.contract.topics import (
-    COMMAND_PUB_QOS, DEEP_SENSOR_QOS, LAYOUTS, MONITOR_STAMPED_NAMES, Topics)
+    COMMAND_PUB_QOS, DEEP_SENSOR_QOS, ISOLATION_QOS, LAYOUTS, MONITOR_STAMPED_NAMES, Topics)
+from flexarm_ros.core.isolation import describe, Isolator
 from flexarm_ros.core.monitor import Monitor
 from flexarm_ros.core.pairing import HOLD, RESTART, StampBuffer, StreamGuard
+from flexarm_ros.core.params import params_scalar
+from flexarm_ros.core.residual import measurement_variances, ResidualDetector
 from flexarm_ros.nodes.common import FlexarmNode, node_specs, run
+from flexarm_ros.nodes.params import check_model
 
-__all__ = ['FLAG_STATUS', 'INPUT_QOS', 'MonitorNode', 'RESTART_GAP', 'STAMPED_NAMES', 'main']
+__all__ = ['COMMAND_INPUT_QOS', 'FLAG_STATUS', 'INPUT_QOS', 'MonitorNode', 'RESIDUAL_DETECTORS',
+           'RESTART_GAP', 'STAMPED_NAMES', 'main']
 
 #: ``encoders`` and ``estimated_encoders``: best effort like the sensor-data
 #: publishers (so that the QoS stays compatible), keep last 1000.
@@ -60,6 +80,11 @@ STAMPED_NAMES = MONITOR_STAMPED_NAMES
 _MAX_PENDING = 1000
 _WARN_THROTTLE = 1.0
 _MEAS, _EST = 'measured', 'estimated'
+_TIP, _CMD = 'tip', 'command'
+#: Detectors that run the residual detector.
+RESIDUAL_DETECTORS = ('residual', 'both')
+#: ``torque_command``: reliable like its publisher, keep last 1000.
+COMMAND_INPUT_QOS = COMMAND_PUB_QOS
 #: Wall time without estimates after which a new writer's estimates are a restarted
 #: observer [s] (a node process takes seconds to start).
 RESTART_GAP = 0.3
@@ -111,7 +136,51 @@ class MonitorNode(FlexarmNode):
         self._last_ns = None
         self._last_second = -1
         self._last_flag = None
+        self.detector = values['monitor.detector']
+        self.residual = self.isolator = None
+        if self.detector in RESIDUAL_DETECTORS:
+            self._start_residual()
         self.enable_parameter_validation()
+
+    def _build_residual(self, values):
+        """Return the residual detector and the isolator of the parameter ``values``."""
+        p = params_scalar(check_model(values))
+        thresholds = values['monitor.residual_threshold']
+        detector = ResidualDetector(
+            p, thresholds, values['monitor.residual_dwell'],
+            measurement_variances(values['sensors.encoder_cpr'], values['sensors.tip_noise_std']),
+            values['monitor.residual_velocity_noise'],
+            values['monitor.residual_disturbance_noise'])
+        return detector, Isolator(p, thresholds, values['monitor.residual_window'])
+
+    def _start_residual(self):
+        """Make the residual detector, its inputs and outputs; compile its kernels."""
+        values = self.param_values
+        self.dt = float(values['dt'])
+        self.residual, self.isolator = self._build_residual(values)
+        scratch, iso = self._build_residual(values)
+        y, u = np.zeros(3), np.zeros(2)
+        iso.update(scratch.update(y, u, 0.0, self.dt), 0.0, scratch.disturbance, u, y, 0.0)
+        self.residual_samples = 0
+        self.decisions = 0
+        self._res_last_ns = None
+        self._res_last_flag = None
+        self._res_stat = float('nan')
+        self.residual_buffer = StampBuffer((_MEAS, _TIP, _CMD), _MAX_PENDING)
+        self._tip_layout = LAYOUTS[Topics.TIP_DEFLECTION_STAMPED]
+        self._command_layout = LAYOUTS[Topics.TORQUE_COMMAND]
+        self._disturbance_layout = LAYOUTS[Topics.DISTURBANCE]
+        self.disturbance_publisher = self.create_publisher(
+            JointState, Topics.DISTURBANCE, COMMAND_PUB_QOS)
+        self.residual_flag_publisher = self.create_publisher(
+            UInt8, Topics.RESIDUAL_FLAG, COMMAND_PUB_QOS)
+        self.isolation_publisher = self.create_publisher(
+            DiagnosticStatus, Topics.ISOLATION, ISOLATION_QOS)
+        self.tip_subscription = self.create_subscription(
+            JointState, Topics.TIP_DEFLECTION_STAMPED, self.tip_callback, INPUT_QOS, raw=True)
+        self.command_subscription = self.create_subscription(
+            JointState, Topics.TORQUE_COMMAND, self.command_callback, COMMAND_INPUT_QOS,
+            raw=True)
 
     @property
     def unconfirmed_jumps(self):
@@ -119,13 +188,24 @@ class MonitorNode(FlexarmNode):
         return sum(guard.unconfirmed for guard in self.stream_guards.values())
 
     def validate_parameters(self, values, changed):
-        """Refuse what the core monitor refuses (threshold <= 0, dwell < 0)."""
+        """Refuse what the core monitor and the residual detector refuse; keep the detector."""
         Monitor(values['monitor.threshold'], values['monitor.dwell'])
+        if values['monitor.detector'] != self.detector:
+            raise ValueError(f'monitor.detector: fixed at start ({self.detector!r}); restart '
+                             f'the node to change it')
+        if self.residual is not None:
+            self._build_residual(values)
 
     def apply_parameters(self, changed):
-        """Use the new threshold and dwell from the next sample on (the flag is kept)."""
+        """Use the new settings from the next sample on (the flags and the filter are kept)."""
         self.monitor.threshold = self.param_values['monitor.threshold']
         self.monitor.dwell = self.param_values['monitor.dwell']
+        if self.residual is not None:
+            fresh, iso = self._build_residual(self.param_values)
+            for name in ('thresholds', 'dwell', 'r_var', 'velocity_noise', 'disturbance_noise'):
+                setattr(self.residual, name, getattr(fresh, name))
+            self.isolator.thresholds = iso.thresholds
+            self.isolator.window = iso.window
         for guard in self.stream_guards.values():
             guard.confirm = self.param_values['restart_confirm']
 
@@ -181,6 +261,11 @@ class MonitorNode(FlexarmNode):
         if time_restarted:
             self.buffer.clear()
             self._last_ns = None
+            if self.residual is not None:
+                self.residual.reset()
+                self.isolator.reset()
+                self.residual_buffer.clear()
+                self._res_last_ns = None
             for guard in self.stream_guards.values():
                 guard.reset()
         self.get_logger().warning(f'{reason}: monitor reset to flag 1 (not active), '
@@ -203,6 +288,8 @@ class MonitorNode(FlexarmNode):
             self.restart(f'{topic} stamps restarted at {ns / 1e9:.3f} s (after '
                          f'{before / 1e9:.3f} s): time restarted', time_restarted=True)
             guard.check(ns)
+        if key == _MEAS and self.residual is not None:
+            self._file_residual(_MEAS, ns, values)
         if self._last_ns is not None and ns <= self._last_ns:
             self.stale += 1
             return
@@ -235,10 +322,77 @@ class MonitorNode(FlexarmNode):
                                        f'{ns / 1e9:.3f} s (epsilon = {eps:.4g})')
             self._last_flag = flag
             self._last_second = second
-            level, message = FLAG_STATUS[flag]
-            self.publish_status(level, message, monitor_status(
-                flag, eps, self.monitor.threshold, self.monitor.dwell, self.samples,
-                self.resets), ns)
+            self._publish_status(flag, eps, ns)
+
+    def _publish_status(self, flag, eps, ns):
+        """Publish the monitor's status (with the residual detector's latest figures)."""
+        level, message = FLAG_STATUS[flag]
+        counters = None
+        if self.residual is not None:
+            counters = residual_status(self.residual.flag, self.residual.disturbance,
+                                       self._res_stat, self.residual.thresholds,
+                                       self.residual.dwell, self.decisions)
+        self.publish_status(level, message, monitor_status(
+            flag, eps, self.monitor.threshold, self.monitor.dwell, self.samples,
+            self.resets, counters), ns)
+
+    # ------------------------------------------------------------ residual detector
+
+    def tip_callback(self, data):
+        """File the tip deflection of a sample (residual detector)."""
+        self._file_raw(data, _TIP, self._tip_layout, 'position', Topics.TIP_DEFLECTION_STAMPED)
+
+    def command_callback(self, data):
+        """File the command ``u_k`` of a sample (residual detector)."""
+        self._file_raw(data, _CMD, self._command_layout, 'effort', Topics.TORQUE_COMMAND)
+
+    def _file_raw(self, data, key, layout, field, topic):
+        try:
+            ns, values = layout.decode(data, field)
+        except MessageError as exc:
+            self.rejected += 1
+            self.log_throttled('warning', f'{topic} message rejected: {exc}', _WARN_THROTTLE)
+            return
+        self._file_residual(key, ns, values)
+
+    def _file_residual(self, key, ns, values):
+        """File one input of the residual detector; step it when the sample is complete."""
+        if self._res_last_ns is not None and ns <= self._res_last_ns:
+            return
+        buf = self.residual_buffer
+        buf.put(key, ns, values)
+        if all(buf.has(k, ns) for k in (_MEAS, _TIP, _CMD)):
+            self._residual_update(ns)
+
+    def _residual_update(self, ns):
+        """Step the residual detector and the isolation with ``y_k``, ``u_k``; publish."""
+        buf = self.residual_buffer
+        y = np.r_[buf.pop(_MEAS, ns), buf.pop(_TIP, ns)].astype(float)
+        u = np.asarray(buf.pop(_CMD, ns), dtype=float)
+        buf.drop_before(ns)
+        self._res_last_ns = ns
+        t = ns / 1e9
+        try:
+            flag = self.residual.update(y, u, t, self.dt)
+        except ValueError as exc:
+            self.rejected += 1
+            self.log_throttled('error', f'residual sample at t = {t:.3f} s rejected: {exc}',
+                               _WARN_THROTTLE)
+            return
+        self.residual_samples += 1
+        d = self.residual.disturbance
+        self._res_stat = float(self.residual.out[2])
+        self.disturbance_publisher.publish(self._disturbance_layout.encode(ns, d))
+        self.residual_flag_publisher.publish(encode_uint8(flag))
+        if self._res_last_flag is not None and flag != self._res_last_flag:
+            self.get_logger().info(f'residual flag {self._res_last_flag} -> {flag} at t = '
+                                   f'{t:.3f} s (d_hat = {d[0]:+.4g}, {d[1]:+.4g} N m)')
+        self._res_last_flag = flag
+        if self.isolator.update(flag, self._res_stat, d, u, y, t):
+            self.decisions += 1
+            result = self.isolator.result
+            self.isolation_publisher.publish(isolation_status(self.get_namespace(), result))
+            self.get_logger().warning(f'isolation at t = {t:.3f} s: {describe(result)}')
 
 
 def main(args=None):

@@ -119,7 +119,8 @@ def _model(key):
     return Setting(
         f'model.{key}', None, f'Flexarm model: {_MODEL_TEXT[key]} (De Luca et al., CDC 1990)',
         unit='' if unit == '-' else unit, kind='double', read_only=True,
-        nodes=_LOOP + ('markers',), scenario=f'model_values.{key}', shared=f'model.{key}',
+        nodes=_LOOP + ('markers', 'monitor'), scenario=f'model_values.{key}',
+        shared=f'model.{key}',
         **bounds)
 
 
@@ -156,7 +157,7 @@ SETTINGS = (
             'Initial estimate xhat_0, same layout as the plant state', length=8,
             nodes=('observer',), scenario='xhat0'),
     Setting('dt', DEFAULT_DT, 'Physics and sensor sampling step', unit='s',
-            lo=DT_RANGE[0], hi=DT_RANGE[1], nodes=_LOOP, scenario='dt'),
+            lo=DT_RANGE[0], hi=DT_RANGE[1], nodes=_LOOP + ('monitor',), scenario='dt'),
     Setting('duration', 0.0, 'Run length, an integer multiple of dt; 0 = forever', unit='s',
             lo=0.0, hi=1e6, nodes=('plant',), scenario='duration'),
     Setting('clock_mode', 'lockstep',
