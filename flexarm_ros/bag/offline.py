@@ -19,7 +19,9 @@ the lockstep graph publishes: ``/clock``, ``sim/state``, ``encoders``,
 ``tip_deflection``, ``tip_deflection/stamped`` (plant); ``estimated_encoders``,
 ``estimated_state`` (observer); ``torque_command``, ``reference``
 (controller); ``monitor/epsilon``, ``monitor/flag``, ``monitor/stamped``
-(monitor); ``markers`` (the markers node: the arm at ``x_k``, ``xhat_k``,
+(monitor; with the residual detector's series also ``monitor/disturbance``,
+``monitor/residual_flag`` and, at the sample of each decision,
+``monitor/isolation``); ``markers`` (the markers node: the arm at ``x_k``, ``xhat_k``,
 ``ref_k`` and the flag, :mod:`flexarm_ros.contract.markers`, for the first
 sample of each period of ``markers_rate`` per second, 30 by default);
 ``sim/applied_torque`` (plant, after the step). ``/diagnostics``
@@ -48,8 +50,8 @@ from flexarm_ros.bag import BagWriter, DEFAULT_CHUNK_SIZE
 from flexarm_ros.contract.codec import (
     encode_clock, encode_float64, encode_uint8, JointStateLayout)
 from flexarm_ros.contract.diagnostics import (
-    controller_status, diagnostic_array, FLAG_STATUS, hardware_id, monitor_status,
-    observer_status, plant_status, status_name)
+    controller_status, diagnostic_array, FLAG_STATUS, hardware_id, isolation_status,
+    monitor_status, observer_status, plant_status, residual_status, status_name)
 from flexarm_ros.contract.markers import marker_array, MARKERS_RATE
 from flexarm_ros.contract.messages import joint_state
 from flexarm_ros.contract.stamps import ns_from_stamp, stamp_from_ns, stamp_ns
@@ -57,6 +59,7 @@ from flexarm_ros.contract.topics import (
     full_topic, JOINTS, LAYOUTS, MONITOR_STAMPED_NAMES, NAMESPACE, normalize_namespace,
     STATE_NAMES, TIP_NAME, TOPICS, Topics)
 from flexarm_ros.core.geometry import arm_scene, sample_due
+from flexarm_ros.core.isolation import RESULT_FIELDS
 from flexarm_ros.core.model import clamped_angles
 
 __all__ = [
@@ -220,6 +223,14 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
     for event in scheduled_events(scenario):
         yield topic[Topics.EVENTS], String(data=json.dumps(event)), 0
 
+    residual = None
+    decided, time_col = 0, RESULT_FIELDS.index('time')
+    t_steps = np.asarray(series['t'], dtype=float)
+    if 'residual_flag' in series:
+        residual = (np.asarray(series['disturbance'], dtype=float),
+                    np.asarray(series['residual_stat'], dtype=float),
+                    np.asarray(series['residual_flag']).astype(int),
+                    [[float(v) for v in row] for row in series.get('isolation', ())])
     events = list(scenario.events)
     force_ids = [i for i, ev in enumerate(events) if hasattr(ev, 'link')]
     last_flag = last_bucket = None
@@ -260,12 +271,25 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
         yield topic[Topics.FLAG], uint8(data=flag), ns_k
         yield (topic[Topics.MONITOR_STAMPED],
                js(stamp, MONITOR_STAMPED_NAMES, (eps[k], float(flag))), ns_k)
+        counters = None
+        if residual is not None:
+            res_d, res_stat, res_flag, rows = residual
+            r_flag = int(res_flag[k])
+            yield topic[Topics.DISTURBANCE], js(stamp, JOINTS, effort=res_d[k]), ns_k
+            yield topic[Topics.RESIDUAL_FLAG], uint8(data=r_flag), ns_k
+            while decided < len(rows) and rows[decided][time_col] <= t_steps[k] + 0.5 * dt:
+                yield (topic[Topics.ISOLATION],
+                       isolation_status(ns, dict(zip(RESULT_FIELDS, rows[decided]))), ns_k)
+                decided += 1
+            counters = residual_status(r_flag, res_d[k], res_stat[k],
+                                       scenario.monitor.residual_threshold,
+                                       scenario.monitor.residual_dwell, decided)
         if flag != last_flag or new_second:
             last_flag = flag
             level, message = FLAG_STATUS[flag]
             yield topic[Topics.DIAGNOSTICS], _status(
                 ns, 'monitor', level, message, monitor_status(
-                    flag, float(eps[k]), threshold, dwell, k + 1, 0), stamp), ns_k
+                    flag, float(eps[k]), threshold, dwell, k + 1, 0, counters), stamp), ns_k
         # markers: the first sample of each of their periods
         due, bucket = sample_due(ns_k, last_bucket, markers_rate)
         if due:

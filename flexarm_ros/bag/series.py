@@ -55,7 +55,7 @@ from flexarm_ros.core.model import clamped_angles
 from flexarm_ros.core.monitor import monitor_epsilon, NOT_ACTIVE
 from flexarm_ros.core.perturbations import perturbations_from_events, split_applied_torque
 from flexarm_ros.core.scenario import Collision, MAX_DURATION, scenario_from_dict, ScenarioError
-from flexarm_ros.core.simulator import SERIES
+from flexarm_ros.core.simulator import RESIDUAL_SERIES, SERIES
 from flexarm_ros.core.yamlsafe import safe_load
 
 __all__ = ['RecordedRun', 'detect_namespace', 'events_from_messages', 'parse_joint_state',
@@ -72,12 +72,14 @@ _STAMPED = {
     'ref': (Topics.REFERENCE, ('position', 'velocity'), JOINTS),
     'applied': (Topics.APPLIED_TORQUE, ('effort',), JOINTS),
     'monitor': (Topics.MONITOR_STAMPED, ('position',), MONITOR_STAMPED_NAMES),
+    'disturbance': (Topics.DISTURBANCE, ('effort',), JOINTS),
 }
 #: Unstamped topics: key -> topic.
 _UNSTAMPED = {
     'tip_raw': Topics.TIP_DEFLECTION,
     'eps_raw': Topics.EPSILON,
     'flag_raw': Topics.FLAG,
+    'rflag_raw': Topics.RESIDUAL_FLAG,
     'events': Topics.EVENTS,
 }
 #: Relative topics that mark an arm's namespace, in order of preference.
@@ -591,7 +593,7 @@ def series_from_bag(reader, namespace=None):
                        f'most {densest} messages per topic: mixed time bases (sim time and '
                        f'wall time)?')
     widths = {'x': 8, 'xhat': 8, 'enc': 2, 'tip': 1, 'thc_hat': 4, 'u': 2, 'ref': 4,
-              'applied': 2, 'monitor': 2}
+              'applied': 2, 'monitor': 2, 'disturbance': 2}
     d = {}
     present = {}
     for key, width in widths.items():
@@ -647,12 +649,20 @@ def series_from_bag(reader, namespace=None):
     if eps is not None:
         series['epsilon'] = eps
         series['flag'] = flag
-    series = {key: series[key] for key in ('t',) + tuple(SERIES) if key in series}
+    if 'disturbance' in d:
+        series['disturbance'] = d['disturbance']
+        series['residual_flag'] = _residual_flag(stamped['disturbance'], raw['rflag_raw'], k0,
+                                                 n, dt, ns, notes)
+    series = {key: series[key] for key in ('t',) + tuple(SERIES) + tuple(RESIDUAL_SERIES)
+              if key in series}
     for key, arr in series.items():
         if key == 't':
             continue
         if key == 'flag':
             present[key] = int(np.count_nonzero(np.isfinite(eps)))
+            continue
+        if key == 'residual_flag':
+            present[key] = int(np.count_nonzero(arr))
             continue
         flat = np.asarray(arr, dtype=float).reshape(n, -1)
         present[key] = int(np.count_nonzero(np.all(np.isfinite(flat), axis=1)))
@@ -664,6 +674,25 @@ def series_from_bag(reader, namespace=None):
         notes.append(f'the recording starts at sample {k0} (t = {t[0]:.3f} s)')
     return RecordedRun(series, events, events_source, dt, k0, ns, scenario, meta, recorded,
                        present, notes, os.fspath(path))
+
+
+def _residual_flag(disturbance, flags, k0, n, dt, ns, notes):
+    """
+    File the unstamped ``monitor/residual_flag`` by the stamps of ``monitor/disturbance``.
+
+    The monitor publishes the two for each sample, one after the other: the
+    j-th flag answers the j-th disturbance. Returns ``(n,)`` int8, 0 where
+    unknown (all of it when the counts differ).
+    """
+    out = np.zeros(n, dtype=np.int8)
+    if len(flags) != len(disturbance):
+        if flags:
+            notes.append(f'{_full(Topics.RESIDUAL_FLAG, ns)}: {len(flags)} messages for '
+                         f'{len(disturbance)} of {_full(Topics.DISTURBANCE, ns)}: not filed')
+        return out
+    k, _ = _steps([stamp for stamp, _ in disturbance], dt)
+    out[k - k0] = [int(v) for _, v in flags]
+    return out
 
 
 def _coverage_notes(series, present, n, ns, notes):
