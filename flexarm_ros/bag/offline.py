@@ -96,7 +96,11 @@ SIM_TOPICS = {
 _NS_PER_S = 1_000_000_000
 
 
-def sim_topics(namespace=NAMESPACE):
+#: The residual detector's topics (in a recording of a run with its series only).
+RESIDUAL_TOPICS = (Topics.DISTURBANCE, Topics.RESIDUAL_FLAG, Topics.ISOLATION)
+
+
+def sim_topics(namespace=NAMESPACE, residual=False):
     """
     Topics of an offline recording with their types and offered QoS.
 
@@ -104,6 +108,8 @@ def sim_topics(namespace=NAMESPACE):
     ----------
     namespace : str
         Namespace of the arm.
+    residual : bool
+        Include :data:`RESIDUAL_TOPICS` (a run with the residual detector).
 
     Returns
     -------
@@ -113,7 +119,8 @@ def sim_topics(namespace=NAMESPACE):
     """
     ns = normalize_namespace(namespace)
     return {full_topic(topic, ns): (type_name, list(qos))
-            for topic, (type_name, qos, _) in SIM_TOPICS.items()}
+            for topic, (type_name, qos, _) in SIM_TOPICS.items()
+            if residual or topic not in RESIDUAL_TOPICS}
 
 
 def _status(namespace, node, level, message, values, stamp):
@@ -403,7 +410,7 @@ def write_sim_bag(path, scenario, series, namespace=NAMESPACE, compression='zstd
                   'source': SOURCE, 'namespace': ns or '/'}
         record.update({str(k): str(v) for k, v in (metadata or {}).items()})
         writer.add_metadata(METADATA_NAME, record)
-        for topic, (type_name, qos) in sim_topics(ns).items():
+        for topic, (type_name, qos) in sim_topics(ns, 'residual_flag' in series).items():
             writer.add_topic(topic, type_name, qos)
         for topic, msg, log_ns in sim_messages(scenario, series, ns, wall_time, encoded=True,
                                                markers_rate=markers_rate):
