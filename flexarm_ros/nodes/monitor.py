@@ -150,7 +150,7 @@ class MonitorNode(FlexarmNode):
             p, thresholds, values['monitor.residual_dwell'],
             measurement_variances(values['sensors.encoder_cpr'], values['sensors.tip_noise_std']),
             values['monitor.residual_velocity_noise'],
-            values['monitor.residual_disturbance_noise'])
+            values['monitor.residual_disturbance_noise'], values['monitor.residual_relative'])
         return detector, Isolator(p, thresholds, values['monitor.residual_window'])
 
     def _start_residual(self):
