@@ -14,12 +14,13 @@ import re
 
 import numpy as np
 import pytest
+from rclpy.serialization import deserialize_message, serialize_message
 from visualization_msgs.msg import Marker, MarkerArray
 import yaml
 
 from flexarm_ros.bag.definitions import message_definition
 from flexarm_ros.cli.sim import main as sim_main
-from flexarm_ros.contract.markers import FRAME_ID, marker_array
+from flexarm_ros.contract.markers import encode_marker_array, FRAME_ID, marker_array
 from flexarm_ros.contract.stamps import stamp_from_ns
 from flexarm_ros.contract.topics import TOPICS, Topics
 from flexarm_ros.core.geometry import (
@@ -123,6 +124,28 @@ def test_marker_array_of_a_scene():
     assert later[('force', 1)].action == Marker.DELETE
     assert later[('estimate', 0)].action == Marker.DELETE
     assert later[('reference', 0)].action == Marker.DELETE
+
+
+@pytest.mark.parametrize('t, estimate, reference, flag, frame', [
+    (0.5, 0.01, [0.1, 0.2, 0.0, 0.0], 3, FRAME_ID),  # the arrow acts
+    (0.7, None, None, None, 'world'),  # deletes: estimate, reference, the arrow
+    (1.25, 0.0, [0.0, -0.3, 0.0, 0.0], 7, FRAME_ID),  # a flag without a name, no events
+])
+def test_encoded_marker_array_is_the_message(t, estimate, reference, flag, frame):
+    x = np.concatenate([QS[5], np.zeros(4)])
+    xhat = None if estimate is None else x + estimate
+    events = [FAULT, HIT] if t < 1.0 else []
+    ids = [1] if events else []
+    scene = arm_scene(t, x, P, xhat, reference, flag, events)
+    ns = int(round(t * 1e9))
+    expected = marker_array(scene, stamp_from_ns(ns), t, ids, frame)
+    data = encode_marker_array(scene, ns, t, ids, frame)
+    serialized = serialize_message(expected)
+    # what a subscriber gets is the same message (the colours as float32); the
+    # bytes may differ only in the padding that rclpy leaves unset
+    assert deserialize_message(data, MarkerArray) == deserialize_message(serialized, MarkerArray)
+    assert len(data) == len(serialized)
+    assert data[:4] == b'\x00\x01\x00\x00'
 
 
 def _msg_types(cls, seen):

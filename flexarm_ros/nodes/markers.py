@@ -18,7 +18,9 @@ realtime, and at most ``2 rate`` per wall second when the loop runs faster
 (each showing the newest sample). The estimate, the reference and the flag
 shown are the newest received, possibly a step away from the true state's
 sample (stamped on every marker). Time that goes back (a looping replay)
-starts the periods again.
+starts the periods again. The array is published as serialized bytes
+(:func:`~flexarm_ros.contract.markers.encode_marker_array`, a tenth of the
+cost of building the rclpy message).
 """
 
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -29,8 +31,7 @@ from visualization_msgs.msg import MarkerArray
 
 from flexarm_ros.bag.series import events_from_messages
 from flexarm_ros.contract.codec import decode_uint8, MessageError
-from flexarm_ros.contract.markers import marker_array
-from flexarm_ros.contract.stamps import stamp_from_ns
+from flexarm_ros.contract.markers import encode_marker_array
 from flexarm_ros.contract.topics import EVENTS_QOS, LAYOUTS, MARKERS_QOS, Topics
 from flexarm_ros.core.geometry import arm_scene, sample_due
 from flexarm_ros.nodes.common import (
@@ -136,8 +137,8 @@ class MarkersNode(DrainedSubscriptions, FlexarmNode):
         scene = arm_scene(t, self.latest['x'], self.model, self.latest['xhat'],
                           self.latest['ref'], self.latest['flag'], self.events)
         force_ids = [i for i, ev in enumerate(self.events) if hasattr(ev, 'link')]
-        self.markers_publisher.publish(marker_array(scene, stamp_from_ns(ns), t, force_ids,
-                                                    self.param_values['frame_id']))
+        self.markers_publisher.publish(encode_marker_array(scene, ns, t, force_ids,
+                                                           self.param_values['frame_id']))
         self.published += 1
 
 
