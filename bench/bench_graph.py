@@ -102,6 +102,7 @@ from flexarm_ros.nodes.common import (
 from flexarm_ros.orchestrator import (
     DEFAULT_EXECUTOR, EXECUTORS, GraphRun, normalize_namespace, ros_environment, run_graph,
     RunOptions)
+from flexarm_ros.orchestrator.graph import NICENESS
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import floor  # noqa: E402, I100 - bench/floor.py, the floor baselines (bench/ is no package)
@@ -110,13 +111,16 @@ RATES = (250, 500, 1000, 2000)
 #: A realtime run counts only if the plant's timer kept this share of real time.
 MIN_REAL_TIME_FACTOR = 0.95
 #: Node processes whose CPU is reported.
-_NODES = ('plant', 'observer', 'controller', 'monitor', 'injector', 'recorder', 'markers')
+_NODES = ('plant', 'observer', 'controller', 'monitor', 'injector', 'recorder', 'markers',
+          'markers_floor')
+#: The markers node's floor (its subscriptions and takes, no drawing), run as a process.
+MARKERS_FLOOR = os.path.join(os.path.dirname(os.path.abspath(__file__)), 'markers_floor.py')
 
 
-def _cpu_snapshot(run):
+def _cpu_snapshot(run, extra=None):
     """CPU seconds of every node process and of this process (the collector, in-process nodes)."""
     out = {'orchestrator': sum(os.times()[:2])}
-    procs = dict(run.processes)
+    procs = dict(run.processes, **(extra or {}))
     recorder = getattr(run.recording, 'recorder', None)  # a NodeProcess, or an in-process node
     if getattr(recorder, 'pid', None) is not None:
         procs['recorder'] = recorder
@@ -249,9 +253,9 @@ def _scenario(seconds, dt=1e-3):
                            [f'duration={seconds}', f'dt={dt}', 'events=[]'])
 
 
-def _run(scenario, opts, env, probe_ns=None):
+def _run(scenario, opts, env, probe_ns=None, floor_node=False):
     """
-    Run the graph once.
+    Run the graph once (with :data:`MARKERS_FLOOR` as a process if ``floor_node``).
 
     Returns (graph facts, plant status, latency probe or None, error, CPU per step).
     The CPU per step [ms] of each process is counted from the step ``n // 10``
@@ -260,6 +264,12 @@ def _run(scenario, opts, env, probe_ns=None):
     probe = ProbeThread(probe_ns) if probe_ns else None
     with _environ(env):
         run = GraphRun(scenario, opts)
+    extra = {}
+    if floor_node:
+        extra['markers_floor'] = subprocess.Popen(
+            [sys.executable, MARKERS_FLOOR, '--ros-args', '-r', f'__ns:={run.namespace}'],
+            env=dict(ros_environment(None), **env),
+            preexec_fn=lambda: os.nice(NICENESS['markers']))
     error = None
     cpu = {}
     try:
@@ -269,13 +279,14 @@ def _run(scenario, opts, env, probe_ns=None):
         if opts.collect and opts.clock_mode == 'lockstep':
             k0 = max(1, int(scenario.n_steps) // 10)
             if run.wait(lambda: col.last_k['x'] >= k0 or col.completions) == 'ok':
-                first = (col.last_k['x'], _cpu_snapshot(run))
+                first = (col.last_k['x'], _cpu_snapshot(run, extra))
         elif opts.clock_mode == 'realtime':
-            first = (0, _cpu_snapshot(run))  # the plant steps from its start, on the wall clock
+            # the plant steps from its start, on the wall clock
+            first = (0, _cpu_snapshot(run, extra))
         if run.wait() != 'ok':
             error = run.error
         if first is not None and error is None:
-            last = _cpu_snapshot(run)
+            last = _cpu_snapshot(run, extra)
             steps = (col.samples_done() if opts.clock_mode == 'lockstep'
                      else int(scenario.n_steps)) - first[0]
             if steps > 0:
@@ -286,6 +297,9 @@ def _run(scenario, opts, env, probe_ns=None):
         error = f'{type(exc).__name__}: {exc}'
     finally:
         run.stop()
+        for proc in extra.values():
+            proc.terminate()
+            proc.wait(10)
     if probe:
         probe.close()
     status = dict(run.collector.plant_status) if run.collector is not None else {}
@@ -324,7 +338,8 @@ def lockstep_variants(node_executors, executors, baseline=None, experiments=Fals
     experiments : bool
         Add the sim-time-off and collector-off runs (events executor).
     markers_off : bool
-        Add each node executor's run without the ``markers`` node, beside it.
+        Add each node executor's run without the ``markers`` node, and with
+        its floor (:data:`MARKERS_FLOOR`) in its place, beside it.
 
     """
     out = []
@@ -337,6 +352,9 @@ def lockstep_variants(node_executors, executors, baseline=None, experiments=Fals
         if markers_off:
             out.append((f'processes, nodes on {name}, markers off', 'processes',
                         DEFAULT_EXECUTOR, {EXECUTOR_ENV: name}, None, {'markers': False}))
+            out.append((f'processes, nodes on {name}, markers floor', 'processes',
+                        DEFAULT_EXECUTOR, {EXECUTOR_ENV: name}, None,
+                        {'markers': False, 'floor_node': True}))
     if experiments:
         name = 'events' if 'events' in node_executors else node_executors[-1]
         wall = {node: {'use_sim_time': False}
@@ -395,10 +413,12 @@ def lockstep(seconds, variants, rounds, stream, floors=()):
         for i, (label, mode, executor, env, python, extra) in enumerate(variants):
             sc = _scenario(seconds)
             ns = f'bench_ls_{rnd}_{i}'
+            options = dict(extra)
+            floor_node = options.pop('floor_node', False)
             opts = RunOptions(mode=mode, executor=executor, namespace=ns, output=None,
-                              python=python, **extra)
+                              python=python, **options)
             load = os.getloadavg()[0]
-            facts, status, _, error, cpu = _run(sc, opts, env)
+            facts, status, _, error, cpu = _run(sc, opts, env, floor_node=floor_node)
             row = {'variant': label, 'round': rnd, 'mode': mode, 'executor': executor,
                    'node_executor': env.get(EXECUTOR_ENV, 'baseline' if python else None),
                    'sim_seconds': seconds,
@@ -891,7 +911,9 @@ def main(argv=None):
     parser.add_argument('--experiments', action='store_true',
                         help='lockstep also with the nodes off sim time and the collector off')
     parser.add_argument('--markers-off', action='store_true',
-                        help='lockstep also without the markers node, beside each run with it')
+                        help='lockstep also without the markers node, and with its floor '
+                             '(bench/markers_floor.py: its subscriptions, no drawing) in '
+                             'its place, beside each run with it')
     parser.add_argument('--micro', action='store_true',
                         help='also measure the per-message costs and timer lateness')
     parser.add_argument('--skip-lockstep', action='store_true')
