@@ -34,9 +34,10 @@
       threshold: 0.05    # epsilon bar [rad^2]
       dwell: 1.5         # t_d [s]
       detector: paper    # paper | residual | both (the residual detector and isolation)
-      residual_threshold: [0.05, 0.04]   # on |d_hat| [N m] (bench/residual_floor.py)
+      residual_threshold: [0.03, 0.012]  # constant part of the bounds [N m] (campaign residual_floor)
       residual_relative: 0.1             # bound = threshold + relative x low-passed |u|
       residual_dwell: 0.05               # [s]
+      residual_activation: 2.0           # least time below the bounds before the first 1 -> 2 [s]
       residual_window: 0.3               # isolation window [s]
       residual_velocity_noise: 1.0e-3    # filter white accelerations [rad^2/s^3]
       residual_disturbance_noise: 1.0e-3 # random walk of d [N^2 m^2/s]

@@ -5,8 +5,8 @@ One run's residual detector (:func:`~flexarm_ros.core.residual.residual_detectio
 at the scenario's monitor settings) gives the statistic ``s``; a grid setting
 ``(scale, dwell)`` is the detector with every threshold multiplied by
 ``scale``, whose flag is re-derived from ``s`` with the loop's own kernel
-(:func:`~flexarm_ros.core.monitor.flag_series` at threshold ``scale``: ``s /
-scale > 1`` is ``s > scale``) and whose isolation is re-run on it.
+(:func:`~flexarm_ros.core.residual.residual_flag_series` at threshold
+``scale``: ``s / scale > 1`` is ``s > scale``) and whose isolation is re-run on it.
 
 The isolation is scored against the run's event:
 
@@ -26,9 +26,8 @@ import numpy as np
 from flexarm_ros.core.isolation import (isolation_series, MIN_FIT, MIN_SLOPE, RATIO,
                                         RESULT_FIELDS)
 from flexarm_ros.core.metrics import summarize
-from flexarm_ros.core.monitor import flag_series
 from flexarm_ros.core.params import params_scalar
-from flexarm_ros.core.residual import residual_detection
+from flexarm_ros.core.residual import residual_detection, residual_flag_series
 
 __all__ = ['PAIR', 'decision_label', 'residual_figures', 'truth_label']
 
@@ -133,7 +132,8 @@ def residual_figures(series, scenario, sim, facts, scales, dwells, attribution_w
     floor = {}
     for scale in scales:
         for dwell in dwells:
-            flag = flag_series(t, stat, float(scale), float(dwell))
+            flag = residual_flag_series(t, stat, float(scale), float(dwell),
+                                        mon.residual_activation)
             summary = summarize({'t': t, 'flag': flag}, events, scenario.dt,
                                 attribution_window=attribution_window)
             figures = setting_figures(summary, duration, attribution_window)

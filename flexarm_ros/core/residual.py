@@ -26,7 +26,10 @@ the time constant :data:`U_TAU` (an adaptive threshold; a loss of a share
 ``1 - e > relative`` of the torque stays above it). The residual flag runs
 the paper's three-valued logic on ``s``
 (:func:`~flexarm_ros.core.monitor.monitor_update` with the threshold 1), so
-1 -> 2 needs ``s < 1`` for ``dwell``, and 2 -> 3 ``s > 1`` for ``dwell``.
+1 -> 2 needs ``s < 1`` for ``dwell`` (for ``activation`` at least, the first
+time: the filter's own transient, started with the rates unknown, must be
+over), 3 -> 2 ``s < 1`` for ``dwell``, and 2 -> 3 ``s > 1`` for ``dwell``
+(:func:`residual_flag_update`).
 
 The filter state is one float array (:data:`STATE_SIZE`): ``z`` (10), the
 covariance ``P`` (100, row-major), the monitor's ``(flag, since)``, a
@@ -42,7 +45,8 @@ from .model import _outputs_into, accel, accel_jacobian, solve_mass
 from .monitor import monitor_update
 
 __all__ = ['N_AUG', 'STATE_SIZE', 'U_TAU', 'ResidualDetector', 'measurement_variances',
-           'residual_detection', 'residual_init', 'residual_series', 'residual_step']
+           'residual_detection', 'residual_flag_series', 'residual_flag_update',
+           'residual_init', 'residual_series', 'residual_step']
 
 #: Size of the augmented state ``(q, qdot, d)``.
 N_AUG = 10
@@ -203,8 +207,43 @@ def _update(z, pm, y, r_var, p):
 
 
 @njit
-def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, relative, dwell, p,
-                  out):
+def residual_flag_update(mon, stat, t, threshold, dwell, activation):
+    """
+    Update the flag state ``mon`` ``(flag, since)`` with the statistic ``stat``; return the flag.
+
+    :func:`~flexarm_ros.core.monitor.monitor_update` on ``stat`` against
+    ``threshold``, the 1 -> 2 switch after ``max(dwell, activation)``.
+    """
+    if int(mon[0]) == 1:
+        return monitor_update(mon, stat, t, threshold, max(dwell, activation))
+    return monitor_update(mon, stat, t, threshold, dwell)
+
+
+@njit
+def residual_flag_series(t, stat, threshold, dwell, activation):
+    """
+    Compute the residual flag of every sample of a statistic series from flag 1 (int8).
+
+    The rule of :func:`residual_flag_update`, as the detector runs it: a
+    run's flag is re-derived exactly for another threshold (a scale of the
+    bounds) and dwell; a NaN sample leaves the state as it is.
+    """
+    n = t.shape[0]
+    out = np.empty(n, dtype=np.int8)
+    mon = np.empty(2)
+    mon[0] = 1.0
+    mon[1] = np.nan
+    for k in range(n):
+        if np.isnan(stat[k]):
+            out[k] = int(mon[0])
+        else:
+            out[k] = residual_flag_update(mon, stat[k], t[k], threshold, dwell, activation)
+    return out
+
+
+@njit
+def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, relative, dwell,
+                  activation, p, out):
     """
     Run one step of the detector in place; return its flag (0: the step failed).
 
@@ -247,12 +286,12 @@ def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, relative
     out[2] = stat
     out[3] = b0
     out[4] = b1
-    return monitor_update(state[_MON:_MON + 2], stat, t, 1.0, dwell)
+    return residual_flag_update(state[_MON:_MON + 2], stat, t, 1.0, dwell, activation)
 
 
 @njit
-def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, relative, dwell, p, out_d,
-                    out_s, out_b, out_flag):
+def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, relative, dwell,
+                    activation, p, out_d, out_s, out_b, out_flag):
     """
     Run the detector over a run's samples; return the number of steps done.
 
@@ -275,7 +314,7 @@ def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, relative, dwe
         if not ok:
             return k
         flag = residual_step(state, y[k], u[k], t[k], dt, r_var, q_vel, q_dist, thresholds,
-                             relative, dwell, p, res)
+                             relative, dwell, activation, p, res)
         if flag == 0:
             return k
         out_d[k, 0] = res[0]
@@ -305,11 +344,13 @@ class ResidualDetector:
         Process noise intensities, > 0.
     relative : float, optional
         Growth of the bounds with the low-passed command magnitude (>= 0).
+    activation : float, optional
+        Least time [s] below the bounds before the first 1 -> 2 switch.
 
     """
 
     def __init__(self, params, thresholds, dwell, r_var, velocity_noise, disturbance_noise,
-                 relative=0.0):
+                 relative=0.0, activation=0.0):
         self.params = params
         self.thresholds = np.asarray(thresholds, dtype=float).reshape(2)
         self.r_var = np.asarray(r_var, dtype=float).reshape(3)
@@ -317,6 +358,7 @@ class ResidualDetector:
         self.velocity_noise = float(velocity_noise)
         self.disturbance_noise = float(disturbance_noise)
         self.relative = float(relative)
+        self.activation = float(activation)
         if not (np.all(np.isfinite(self.thresholds)) and np.all(self.thresholds > 0.0)):
             raise ValueError(f'thresholds: must be finite and > 0, got {thresholds!r}')
         self.out = np.zeros(5)
@@ -345,7 +387,8 @@ class ResidualDetector:
             raise ValueError('residual detector: non-finite sample or command; state unchanged')
         flag = residual_step(self.state, y, u, float(t), float(dt), self.r_var,
                              self.velocity_noise, self.disturbance_noise, self.thresholds,
-                             self.relative, self.dwell, self.params, self.out)
+                             self.relative, self.dwell, self.activation, self.params,
+                             self.out)
         if flag == 0:
             raise ValueError('residual detector: the step left the finite numbers; '
                              'state unchanged')
@@ -391,7 +434,8 @@ def residual_detection(t, y, u, dt, p, monitor, sensors):
     u = np.ascontiguousarray(u, dtype=float)
     residual_series(t, y, u, float(dt), r_var, monitor.residual_velocity_noise,
                     monitor.residual_disturbance_noise, thresholds, monitor.residual_relative,
-                    monitor.residual_dwell, p, d, stat, bound, flag)
+                    monitor.residual_dwell, monitor.residual_activation, p, d, stat, bound,
+                    flag)
     rows = isolation_series(t, flag, stat, d, u, y, monitor.residual_window, thresholds, RATIO,
                             MIN_SLOPE, MIN_FIT, p)
     return {'disturbance': d, 'residual_stat': stat, 'residual_bound': bound,

@@ -37,7 +37,9 @@ residual detector and the isolation (:class:`~flexarm_ros.core.residual.Residual
 publishes ``monitor/disturbance`` (``d_hat`` as the effort, stamped),
 ``monitor/residual_flag`` and, once per decision, ``monitor/isolation``; its
 figures join the monitor's status. The paper's detector runs as ever (and
-alone, with no further subscription, for ``paper``). A non-finite sample
+alone, with no further subscription, for ``paper``); with ``residual`` its
+outputs (``monitor/epsilon``, ``monitor/flag``, ``monitor/stamped``) are not
+published and the status follows the residual flag. A non-finite sample
 or command is logged and dropped, the detector's state unchanged. A time
 restart resets it too (an observer restart does not concern it).
 
@@ -150,7 +152,8 @@ class MonitorNode(FlexarmNode):
             p, thresholds, values['monitor.residual_dwell'],
             measurement_variances(values['sensors.encoder_cpr'], values['sensors.tip_noise_std']),
             values['monitor.residual_velocity_noise'],
-            values['monitor.residual_disturbance_noise'], values['monitor.residual_relative'])
+            values['monitor.residual_disturbance_noise'], values['monitor.residual_relative'],
+            values['monitor.residual_activation'])
         return detector, Isolator(p, thresholds, values['monitor.residual_window'])
 
     def _start_residual(self):
@@ -310,6 +313,8 @@ class MonitorNode(FlexarmNode):
             self.log_throttled('warning', f'monitor sample rejected: {exc}', _WARN_THROTTLE)
             return
         self.samples += 1
+        if self.detector == 'residual':
+            return  # the paper's detector keeps the stream checks; its outputs are not wanted
         eps = float(eps)
         flag = int(flag)
         self.epsilon_publisher.publish(encode_float64(eps))
@@ -387,6 +392,15 @@ class MonitorNode(FlexarmNode):
         if self._res_last_flag is not None and flag != self._res_last_flag:
             self.get_logger().info(f'residual flag {self._res_last_flag} -> {flag} at t = '
                                    f'{t:.3f} s (d_hat = {d[0]:+.4g}, {d[1]:+.4g} N m)')
+        second = ns // 1_000_000_000
+        if self.detector == 'residual' and (flag != self._res_last_flag
+                                            or second != self._last_second):
+            self._last_second = second
+            level, message = FLAG_STATUS[flag]
+            self.publish_status(level, 'residual detector: ' + message, dict(
+                residual_status(flag, d, self._res_stat, self.residual.thresholds,
+                                self.residual.dwell, self.decisions),
+                samples=self.residual_samples, resets=self.resets), ns)
         self._res_last_flag = flag
         if self.isolator.update(flag, self._res_stat, d, u, y, t):
             self.decisions += 1

@@ -281,7 +281,7 @@ SETTINGS = (
             shared='monitor.detector', what='detector'),
     Setting('monitor.residual_threshold', None,
             'Residual detector: thresholds on the estimated disturbance torques |d_1|, |d_2| '
-            '(from the nominal noise floor: bench/residual_floor.py)', unit='N m',
+            '(designed from the nominal noise floor: campaign residual_floor)', unit='N m',
             kind='double_array', lo=0.0, strict=True, length=2, nodes=('monitor',),
             scenario='monitor.residual_threshold', shared='monitor.residual_threshold'),
     Setting('monitor.residual_relative', None,
@@ -293,6 +293,11 @@ SETTINGS = (
             'Residual detector: dwell time of its flag switches', unit='s', kind='double',
             lo=0.0, hi=MAX_DURATION, nodes=('monitor',), scenario='monitor.residual_dwell',
             shared='monitor.residual_dwell'),
+    Setting('monitor.residual_activation', None,
+            'Residual detector: least time below the bounds before its first 1 -> 2 switch '
+            "(the filter's own transient from unknown rates)", unit='s', kind='double',
+            lo=0.0, hi=MAX_DURATION, nodes=('monitor',), scenario='monitor.residual_activation',
+            shared='monitor.residual_activation'),
     Setting('monitor.residual_window', None,
             'Isolation: length of the window, from the start of the exceedance, that the '
             'class, motor or link and size are decided on', unit='s', kind='double', lo=0.0,
