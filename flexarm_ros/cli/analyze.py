@@ -18,9 +18,16 @@ overrides them as in ``flexarm-sim`` (``observer.*``, ``monitor.*``,
 ``controller.kp/kd``, ``observer_initial_state``, ``model.*``). Events come
 from ``sim/events`` when the bag has them, else from that scenario.
 
+With ``monitor.detector`` ``residual`` or ``both`` (``-p monitor.detector=both``),
+or when the bag has the residual detector's output (``monitor/disturbance``),
+the residual detector and the isolation run again too, from the recorded
+measurements and commands, with the scenario's ``monitor.residual_*``,
+``sensors`` and ``model`` (:func:`~flexarm_ros.core.residual.residual_detection`).
+
 stdout gets the summary of ``flexarm-sim`` (flag switches, detection delays,
-errors against ``sim/state``) and, when the bag has the monitor's output, a
-comparison of the recorded detector with the re-run. Exit status: 0 on
+errors against ``sim/state``, the residual detector's switches, detections and
+isolation decisions) and, when the bag has the monitor's output, a comparison
+of the recorded detectors with the re-run. Exit status: 0 on
 success, 2 on a bad bag or bad arguments (``flexarm-analyze: error:
 <message>``), 1 when the estimate diverged (the partial summary and series
 are still written) or an output file could not be written.
@@ -35,12 +42,15 @@ import numpy as np
 from flexarm_ros.cli.sim import _check_outputs, run_settings, write_outputs
 from flexarm_ros.core.analysis import AnalysisSettings, rerun
 from flexarm_ros.core.metrics import flag_switches, format_summary, summarize
+from flexarm_ros.core.params import params_scalar
+from flexarm_ros.core.residual import residual_detection
 from flexarm_ros.core.scenario import (
     apply_overrides, load_scenario, scenario_from_dict, ScenarioError)
-from flexarm_ros.core.simulator import check_series_memory
+from flexarm_ros.core.simulator import check_series_memory, RESIDUAL_DETECTORS
 
 __all__ = ['AnalysisInputError', 'PROG', 'analyze_recording', 'build_parser',
-           'compare_detectors', 'format_comparison', 'main', 'scenario_for']
+           'compare_detectors', 'compare_residual', 'format_comparison',
+           'format_residual_comparison', 'main', 'rerun_residual', 'scenario_for']
 
 PROG = 'flexarm-analyze'
 
@@ -117,6 +127,23 @@ def scenario_for(recording, scenario_file=None, overrides=()):
     return scenario
 
 
+def _compare_flags(t, recorded_flag, flag, known):
+    """Compare two flag series on the samples ``known`` (a mask over both)."""
+    rec_sw = flag_switches(t[known], recorded_flag[known])
+    new_sw = flag_switches(t[known], flag[known])
+    return {'samples': int(np.count_nonzero(known)), 'flag_switches_equal': rec_sw == new_sw,
+            'recorded_switches': rec_sw, 'rerun_switches': new_sw,
+            'flag_mismatches': int(np.count_nonzero(recorded_flag[known] != flag[known]))}
+
+
+def _max_abs_diff(recorded, value):
+    """Return the largest ``|recorded - value|`` over the rows finite in both (None: none)."""
+    rec = np.asarray(recorded, dtype=float).reshape(len(recorded), -1)
+    val = np.asarray(value, dtype=float).reshape(len(value), -1)
+    both = np.all(np.isfinite(rec), axis=1) & np.all(np.isfinite(val), axis=1)
+    return float(np.max(np.abs(rec[both] - val[both]))) if both.any() else None
+
+
 def compare_detectors(t, recorded_eps, recorded_flag, eps, flag):
     """
     Compare the recorded monitor output with the re-run's.
@@ -139,33 +166,112 @@ def compare_detectors(t, recorded_eps, recorded_flag, eps, flag):
 
     """
     m = min(len(eps), len(recorded_eps))
-    rec_sw = flag_switches(t[:m], recorded_flag[:m])
-    new_sw = flag_switches(t[:m], flag[:m])
-    both = np.isfinite(recorded_eps[:m]) & np.isfinite(eps[:m])
-    diff = float(np.max(np.abs(recorded_eps[:m][both] - eps[:m][both]))) if both.any() \
-        else None
-    return {'samples': int(m), 'flag_switches_equal': rec_sw == new_sw,
-            'recorded_switches': rec_sw, 'rerun_switches': new_sw,
-            'flag_mismatches': int(np.count_nonzero(recorded_flag[:m] != flag[:m])),
-            'max_abs_epsilon_diff': diff}
+    out = _compare_flags(t[:m], recorded_flag[:m], flag[:m], np.ones(m, dtype=bool))
+    out['max_abs_epsilon_diff'] = _max_abs_diff(recorded_eps[:m], eps[:m])
+    return out
+
+
+def compare_residual(t, recorded_d, recorded_flag, d, flag):
+    """
+    Compare the recorded residual detector (``monitor/disturbance``) with the re-run's.
+
+    Parameters
+    ----------
+    t : numpy.ndarray, shape (n,)
+        Sample times [s].
+    recorded_d : numpy.ndarray, shape (n, 2)
+        The recorded ``d_hat`` [N m] (NaN where missing).
+    recorded_flag : numpy.ndarray, shape (n,)
+        The recorded residual flag (0 where unknown).
+    d, flag : numpy.ndarray
+        The re-run's ``d_hat`` (m, 2) and flag (m,) (0 after its last step), ``m <= n``.
+
+    Returns
+    -------
+    dict
+        As :func:`compare_detectors` over the samples where both flags are
+        known, with ``max_abs_disturbance_diff`` [N m] (None without a common
+        finite sample) instead of the epsilon difference.
+
+    """
+    m = min(len(d), len(recorded_d))
+    known = (np.asarray(recorded_flag[:m]) != 0) & (np.asarray(flag[:m]) != 0)
+    out = _compare_flags(t[:m], recorded_flag[:m], flag[:m], known)
+    out['max_abs_disturbance_diff'] = _max_abs_diff(recorded_d[:m], d[:m])
+    return out
 
 
 def _switches_text(switches):
     return ', '.join(f"{s['from']}->{s['to']} at {s['t']:.3f} s" for s in switches) or 'none'
 
 
-def format_comparison(comparison):
-    """Render :func:`compare_detectors` as one line."""
-    c = comparison
-    diff = c['max_abs_epsilon_diff']
-    eps_text = 'no common epsilon samples' if diff is None else f'max |d eps| = {diff:.3g} rad^2'
+def _comparison_text(what, c, diff_text):
     if c['flag_switches_equal']:
         flags = f"flag switches equal ({len(c['rerun_switches'])})"
     else:
         flags = (f"flag switches differ (recorded: {_switches_text(c['recorded_switches'])}; "
                  f"re-run: {_switches_text(c['rerun_switches'])})")
-    return (f"recorded detector vs re-run over {c['samples']} samples: {flags}, "
-            f"{c['flag_mismatches']} flag samples differ, {eps_text}")
+    return (f"recorded {what} vs re-run over {c['samples']} samples: {flags}, "
+            f"{c['flag_mismatches']} flag samples differ, {diff_text}")
+
+
+def format_comparison(comparison):
+    """Render :func:`compare_detectors` as one line."""
+    diff = comparison['max_abs_epsilon_diff']
+    text = 'no common epsilon samples' if diff is None else f'max |d eps| = {diff:.3g} rad^2'
+    return _comparison_text('detector', comparison, text)
+
+
+def format_residual_comparison(comparison):
+    """Render :func:`compare_residual` as one line."""
+    diff = comparison['max_abs_disturbance_diff']
+    text = 'no common disturbance samples' if diff is None else \
+        f'max |d d_hat| = {diff:.3g} N m'
+    return _comparison_text('residual detector', comparison, text)
+
+
+def rerun_residual(recording, scenario, series, notes):
+    """
+    Run the residual detector and the isolation again over a recording's series.
+
+    Parameters
+    ----------
+    recording : flexarm_ros.bag.series.RecordedRun
+        The bag read back (its recorded ``disturbance`` asks for the re-run).
+    scenario : Scenario
+        ``monitor`` (``detector``, ``residual_*``), ``sensors`` and ``model``.
+    series : dict of numpy.ndarray
+        ``t``, ``y`` and ``u`` of the re-run (cut as its other series).
+    notes : list of str
+        Appended to: why the detector did not run, or where it stopped.
+
+    Returns
+    -------
+    dict
+        The series of :func:`~flexarm_ros.core.residual.residual_detection`
+        (``disturbance``, ``residual_stat``, ``residual_bound``,
+        ``residual_flag``, ``isolation``); empty when the scenario's detector
+        is ``paper`` and the bag has no ``monitor/disturbance``, or without
+        commands.
+
+    """
+    recorded = 'disturbance' in recording.series
+    if scenario.monitor.detector not in RESIDUAL_DETECTORS and not recorded:
+        return {}
+    if 'u' not in series:
+        notes.append(f'no {recording.namespace}/torque_command: the residual detector does not '
+                     f'run again')
+        return {}
+    if scenario.monitor.detector not in RESIDUAL_DETECTORS:
+        notes.append('the bag has monitor/disturbance: the residual detector runs again '
+                     "too, with the scenario's monitor.residual_* settings")
+    out = residual_detection(series['t'], series['y'], series['u'], recording.dt,
+                             params_scalar(scenario.model), scenario.monitor, scenario.sensors)
+    stopped = np.flatnonzero(out['residual_flag'] == 0)
+    if stopped.size:
+        notes.append(f'the residual detector stops at t = {series["t"][stopped[0]]:.3f} s '
+                     f'(a missing measurement or command, or a non-finite step)')
+    return out
 
 
 def analyze_recording(recording, scenario):
@@ -184,7 +290,8 @@ def analyze_recording(recording, scenario):
     -------
     series : dict of numpy.ndarray
         The recorded series with ``xhat``, ``epsilon``, ``flag``,
-        ``lambda_min`` and ``dls`` of the re-run (cut at a divergence).
+        ``lambda_min`` and ``dls`` of the re-run (cut at a divergence), and
+        the residual detector's (:func:`rerun_residual`).
     result : flexarm_ros.core.analysis.RerunResult
     notes : list of str
 
@@ -198,7 +305,9 @@ def analyze_recording(recording, scenario):
     s = rec.series
     n = rec.n
     # The re-run's series, before they are allocated (MemoryLimitError, a ValueError).
-    check_series_memory(n, rec.dt, what=f'{rec.path}: the re-run')
+    check_series_memory(n, rec.dt, what=f'{rec.path}: the re-run',
+                        residual=(scenario.monitor.detector in RESIDUAL_DETECTORS
+                                  or 'disturbance' in s))
     notes = []
     ns = rec.namespace
     if 'y' not in s or not np.isfinite(s['y'][:, :2]).any():
@@ -235,8 +344,10 @@ def analyze_recording(recording, scenario):
     m = result.steps
     series = {key: np.asarray(val)[:m] for key, val in s.items()}
     series.update(result.series())
+    series.update(rerun_residual(rec, scenario, series, notes))
     order = ('t', 'x', 'xhat', 'y', 'u', 'u_motor', 'u_ext', 'ref', 'epsilon', 'flag',
-             'lambda_min', 'dls')
+             'lambda_min', 'dls', 'disturbance', 'residual_stat', 'residual_bound',
+             'residual_flag', 'isolation')
     return {k: series[k] for k in order if k in series}, result, notes
 
 
@@ -318,6 +429,11 @@ def main(argv=None):
                                        series['epsilon'], series['flag'])
         summary['recorded_detector'] = comparison
         lines.append(format_comparison(comparison))
+    if 'disturbance' in rs and 'disturbance' in series:
+        comparison = compare_residual(rs['t'], rs['disturbance'], rs['residual_flag'],
+                                      series['disturbance'], series['residual_flag'])
+        summary['recorded_residual_detector'] = comparison
+        lines.append(format_residual_comparison(comparison))
     # The files first, then the summary, then what failed.
     output_failed = False
     try:
