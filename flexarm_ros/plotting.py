@@ -11,7 +11,12 @@ from a recording) and writes
 ``<name>_monitor``  Figs. 4, 6, 8: epsilon (log scale, with the threshold)
                     and the flag F;
 ``<name>_torques``  Figs. 5, 7: commanded against applied torques per motor,
-                    and the clamped angles against their references.
+                    and the clamped angles against their references;
+``<name>_residual`` the residual detector (``disturbance`` in the dict):
+                    ``d_hat_1``, ``d_hat_2`` with their bounds
+                    (``residual_bound``, else the constant thresholds), the
+                    true disturbance ``u_motor + u_ext - u`` when the dict
+                    has the applied torques, and the residual flag.
 
 Event windows (faults red, collisions orange) are shaded on every axis. A
 figure none of whose series is in the dict is skipped, and a line whose series
@@ -33,7 +38,7 @@ from flexarm_ros.core.metrics import event_records
 __all__ = ['FIGURES', 'plot_run', 'reduce_points']
 
 #: Figure names, in the order they are written.
-FIGURES = ('states', 'outputs', 'monitor', 'torques')
+FIGURES = ('states', 'outputs', 'monitor', 'torques', 'residual')
 
 _EVENT_STYLE = {
     'actuator_fault': {'color': 'tab:red', 'label': 'actuator fault'},
@@ -201,20 +206,72 @@ def _monitor(pl, title, threshold):
     ax_eps.set_yscale('log')
     ax_eps.set_ylabel(r'$\varepsilon$ [rad$^2$]')
     ax_eps.legend(loc='best', fontsize='small')
-    pl.shade(ax_flag, with_labels=False)
-    flag = np.asarray(pl.s['flag']).reshape(-1) if pl.has('flag') else np.zeros(0)
+    _flag_axes(pl, ax_flag, 'flag', 'F')
+    pl.finish(axes.flat, [ax_flag])
+    fig.suptitle(f'{title}: monitor')
+    return fig
+
+
+def _flag_axes(pl, ax, key, label):
+    """Draw the flag series ``key`` (1, 2, 3; 0 unknown is left out) as exact steps."""
+    pl.shade(ax, with_labels=False)
+    flag = np.asarray(pl.s[key]).reshape(-1) if pl.has(key) else np.zeros(0)
     if flag.size:
         # Exact steps: only the switch points and the end are needed.
         idx = np.concatenate([[0], np.flatnonzero(flag[1:] != flag[:-1]) + 1])
         tt = np.append(pl.t[idx], pl.t_end)
         ff = np.append(flag[idx], flag[-1]).astype(float)
-        ax_flag.step(tt, ff, where='post', color='black', lw=1.5, label='F')
-    ax_flag.set_yticks([1, 2, 3])
-    ax_flag.set_yticklabels(['1 not active', '2 normal', '3 anomaly'])
-    ax_flag.set_ylim(0.7, 3.3)
-    ax_flag.set_ylabel('flag F')
-    pl.finish(axes.flat, [ax_flag])
-    fig.suptitle(f'{title}: monitor')
+        ff[ff == 0] = np.nan
+        ax.step(tt, ff, where='post', color='black', lw=1.5, label=label)
+    ax.set_yticks([1, 2, 3])
+    ax.set_yticklabels(['1 not active', '2 normal', '3 anomaly'])
+    ax.set_ylim(0.7, 3.3)
+    ax.set_ylabel(f'flag {label}')
+
+
+def _settled_limits(pl, ax, lines):
+    """Fit the y range to ``lines`` after the filter's start (the first flag 2), if any."""
+    flag = np.asarray(pl.s['residual_flag']).reshape(-1) if pl.has('residual_flag') else []
+    start = np.flatnonzero(np.asarray(flag) == 2)
+    if not start.size:
+        return
+    values = np.concatenate([np.asarray(v)[start[0]:] for v in lines])
+    values = values[np.isfinite(values)]
+    if values.size:
+        low, high = float(values.min()), float(values.max())
+        pad = 0.1 * (high - low) + 1e-3
+        ax.set_ylim(low - pad, high + pad)
+
+
+def _residual(pl, title, thresholds):
+    fig, axes = _figure(3, 1, 8.0)
+    axes = axes[:, 0]
+    d = pl.col('disturbance')
+    if pl.has('residual_bound'):
+        bound = pl.col('residual_bound')
+    elif thresholds is not None:
+        bound = np.broadcast_to(np.asarray(thresholds, dtype=float).reshape(1, 2), d.shape)
+    else:
+        bound = None
+    true = None
+    if pl.has('u', 'u_motor'):
+        ue = pl.col('u_ext') if pl.has('u_ext') else 0.0
+        true = pl.col('u_motor') + ue - pl.col('u')
+    for j, ax in enumerate(axes[:2]):
+        pl.shade(ax, with_labels=j == 0)
+        if true is not None:
+            pl.line(ax, true[:, j], color='black', ls='--', lw=1.0,
+                    label=f'$d_{j + 1}$ true ($u_m + u_{{ext}} - u$)')
+        pl.line(ax, d[:, j], color='tab:blue', lw=1.0, label=rf'$\hat d_{j + 1}$')
+        if bound is not None:
+            pl.line(ax, bound[:, j], color='tab:red', ls=':', lw=1.0, label='bound')
+            pl.line(ax, -bound[:, j], color='tab:red', ls=':', lw=1.0)
+        ax.set_ylabel(f'$d_{j + 1}$ [N m]')
+        ax.legend(loc='best', fontsize='small')
+        _settled_limits(pl, ax, [d[:, j]] + ([] if true is None else [true[:, j]]))
+    _flag_axes(pl, axes[2], 'residual_flag', '$F_r$')
+    pl.finish(axes, axes[-1:])
+    fig.suptitle(f'{title}: residual detector')
     return fig
 
 
@@ -248,11 +305,12 @@ _NEEDS = {
     'outputs': ('y',),
     'monitor': ('epsilon', 'flag'),
     'torques': ('u', 'u_motor'),
+    'residual': ('disturbance',),
 }
 
 
 def plot_run(series, events, out_dir, name, formats=('png', 'svg'), threshold=None,
-             max_points=4000, title=None, dpi=120):
+             max_points=4000, title=None, dpi=120, residual_threshold=None):
     """
     Write the paper's figures of one run.
 
@@ -279,6 +337,9 @@ def plot_run(series, events, out_dir, name, formats=('png', 'svg'), threshold=No
         Figure title prefix; defaults to ``name``.
     dpi : int
         Resolution of raster formats.
+    residual_threshold : sequence of 2 floats, optional
+        The residual detector's thresholds [N m], drawn as its bounds when
+        the series has no ``residual_bound``.
 
     Returns
     -------
@@ -313,6 +374,7 @@ def plot_run(series, events, out_dir, name, formats=('png', 'svg'), threshold=No
         'outputs': lambda: _outputs(pl, title),
         'monitor': lambda: _monitor(pl, title, threshold),
         'torques': lambda: _torques(pl, title),
+        'residual': lambda: _residual(pl, title, residual_threshold),
     }
     written = []
     for fig_name in FIGURES:

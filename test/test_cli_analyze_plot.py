@@ -194,7 +194,8 @@ def test_plot_writes_every_figure(fault, tmp_path, capsys):
     out = tmp_path / 'figs'
     assert plot_main([str(fault['bag']), '--out', str(out), '--quiet']) == 0
     written = capsys.readouterr().out.split()
-    expected = [str(out / f'actuator_fault_{fig}.{fmt}') for fig in FIGURES
+    # the paper's detector only: no residual figure
+    expected = [str(out / f'actuator_fault_{fig}.{fmt}') for fig in FIGURES if fig != 'residual'
                 for fmt in ('png', 'svg')]
     assert written == expected
     for path in expected:
@@ -213,7 +214,7 @@ def test_plot_name_formats_and_sensor_only_bag(sensors_bag, tmp_path, capsys):
     captured = capsys.readouterr()
     assert captured.out.split() == [str(out / 'enc_outputs.png')]
     assert (out / 'enc_outputs.png').read_bytes().startswith(PNG)
-    for fig in ('states', 'monitor', 'torques'):
+    for fig in ('states', 'monitor', 'torques', 'residual'):
         assert f'{fig} figure skipped' in captured.err
     assert sorted(p.name for p in out.iterdir()) == ['enc_outputs.png']
 

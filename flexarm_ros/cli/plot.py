@@ -12,7 +12,10 @@ Reads the bag (a ``.mcap`` file or a rosbag2 directory) with
 :func:`~flexarm_ros.plotting.plot_run`, ``<out>/<name>_<figure>.<format>``
 for the figures of Gaz et al. (CDC 2022): ``states`` (Fig. 2, actual and
 estimated), ``outputs`` (Fig. 3), ``monitor`` (Figs. 4, 6, 8: epsilon with
-its threshold and the flag) and ``torques`` (Figs. 5, 7), with the event
+its threshold and the flag), ``torques`` (Figs. 5, 7) and, for a bag with
+the residual detector's output, ``residual`` (``d_hat`` with the thresholds,
+the true disturbance when ``sim/applied_torque`` is recorded, the residual
+flag), with the event
 windows of ``sim/events`` shaded. A figure whose topics are all missing from
 the bag is skipped with a note; lines whose topics are missing are left out.
 
@@ -49,6 +52,7 @@ SOURCES = {
     'outputs': 'encoders, tip_deflection[/stamped]',
     'monitor': 'monitor/stamped or monitor/epsilon and monitor/flag',
     'torques': 'torque_command, sim/applied_torque',
+    'residual': 'monitor/disturbance',
 }
 
 
@@ -126,8 +130,11 @@ def plot_recording(recording, out_dir, name=None, formats=('png', 'svg')):
     if 'xhat' in series:
         series['yhat'] = np.asarray(series['xhat'])[:, :4] @ np.asarray(output_matrix(model)).T
     # Rendered next to the target and moved in: each file whole or not at all.
+    residual = (scenario.monitor.residual_threshold if scenario is not None
+                else load_config()['monitor']['residual_threshold'])
     paths = write_figures(out_dir, lambda tmp: plot_run(series, rec.events, tmp, name,
-                                                        formats=formats, threshold=threshold))
+                                                        formats=formats, threshold=threshold,
+                                                        residual_threshold=residual))
     drawn = {os.path.basename(p)[len(name) + 1:].rsplit('.', 1)[0] for p in paths}
     return paths, [fig for fig in FIGURES if fig not in drawn]
 

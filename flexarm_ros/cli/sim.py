@@ -248,7 +248,8 @@ def write_outputs(args, summary, series, scenario, events, note):
         plot_series['yhat'] = np.asarray(series['xhat'])[:, :4] @ \
             np.asarray(output_matrix(scenario.model)).T
         paths = write_figures(args.plot, lambda tmp: plot_run(
-            plot_series, events, tmp, scenario.name, threshold=scenario.monitor.threshold))
+            plot_series, events, tmp, scenario.name, threshold=scenario.monitor.threshold,
+            residual_threshold=scenario.monitor.residual_threshold))
         note(f'wrote {len(paths)} figures to {args.plot}')
 
     if args.summary:
