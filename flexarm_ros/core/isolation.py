@@ -34,7 +34,8 @@ the flag (``s > 1``) to ``window`` seconds later (or to the switch, if later):
    explaining at least ``min_fit`` of the energy of ``d_i``: efficiency
    ``max(1 + a, 0)``, 0 for a motor giving nothing) or a stuck motor
    ``d_i = c - u_i`` (slope within 0.4 of -1, explaining ``min_fit`` of the
-   variance): then a fault of motor i; else a torque that does not follow
+   variance; when both fit, the one with the smaller residual: a 90 % loss,
+   ``d = -0.9 u``, fits both): then a fault of motor i; else a torque that does not follow
    it: motor 2 for joint 2, and for joint 1 the indistinguishable pair
    (motor-1 bias or contact on link 1);
 3. size: the mean ``d_i`` [N m] (and the efficiency of a loss);
@@ -100,7 +101,9 @@ def _follows(state, j, min_slope, min_fit):
     ``[-1.15, -min_slope]``, the fit through the origin explaining at least
     ``min_fit`` of the energy of ``d``), -1.0 for a stuck motor (``d = c - u``:
     the fit of ``d`` on ``u`` of slope within 0.4 of -1 explaining ``min_fit``
-    of its variance), else 0.0 (a torque that does not follow the command).
+    of its variance), the one whose model ``d = a u`` or ``d = c - u`` leaves
+    the smaller residual when both qualify, else NaN (a torque that does not
+    follow the command).
     """
     n = state[1]
     su = state[2 + 5 * j]
@@ -111,15 +114,18 @@ def _follows(state, j, min_slope, min_fit):
     var_u = suu / n - (su / n) ** 2
     var_d = sdd / n - (sd / n) ** 2
     cov = sud / n - (su / n) * (sd / n)
+    stuck = np.inf  # the residual energy of d = c - u, if that fit qualifies
     if var_u > 1e-10 and var_d > 1e-14:
         slope = cov / var_u
         if abs(slope + 1.0) <= 0.4 and cov * cov / (var_u * var_d) >= min_fit:
-            return -1.0
+            stuck = max(sdd + 2.0 * sud + suu - (sd + su) ** 2 / n, 0.0)
     if suu > 1e-14 and sdd > 1e-18:
         a = sud / suu
-        if -1.15 <= a <= -min_slope and 1.0 - (sdd - a * sud) / sdd >= min_fit:
+        loss = sdd - a * sud  # the residual energy of d = a u
+        # a loss of 90 % (d = -0.9 u) fits both through the origin: the better fit wins
+        if -1.15 <= a <= -min_slope and 1.0 - loss / sdd >= min_fit and loss <= stuck:
             return max(1.0 + a, 0.0)
-    return np.nan
+    return -1.0 if stuck < np.inf else np.nan
 
 
 @njit

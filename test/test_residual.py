@@ -1,0 +1,272 @@
+"""
+The residual detector (:mod:`flexarm_ros.core.residual`) and the isolation (:mod:`~.isolation`).
+
+The filter's Jacobian against finite differences of its field, the estimate
+of a known disturbance in an offline run with ideal sensors, the series kernel
+against the stateful detector, and the isolation's decisions on hand-built
+sequences of the detector's outputs.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from flexarm_ros.core.isolation import (
+    isolation_series, Isolator, MIN_FIT, MIN_SLOPE, RATIO, RESULT_FIELDS)
+from flexarm_ros.core.model import rigid_point_jacobian
+from flexarm_ros.core.params import model_params, params_scalar
+from flexarm_ros.core.residual import (
+    _field, _jacobian, measurement_variances, N_AUG, residual_series, ResidualDetector)
+from flexarm_ros.core.scenario import scenario_from_dict
+from flexarm_ros.core.simulator import Simulation
+
+P = params_scalar(model_params())
+#: The detector's settings of config/flexarm.yaml.
+THRESHOLDS = np.array([0.05, 0.04])
+DWELL = 0.05
+RELATIVE = 0.1
+Q_VEL = 1e-3
+Q_DIST = 1e-3
+DT = 1e-3
+#: A 4 s run from the paper's initial state, ideal sensors (the default profile).
+BASE = {'name': 'residual', 'duration': 4.0, 'dt': DT,
+        'initial_state': ['pi/8', '-pi/8', 0.01, 0, 'pi/20', 0, 0, 0]}
+BIAS = {'type': 'actuator_fault', 'start': 2.0, 'end': None, 'motor': 1, 'mode': 'bias',
+        'bias': 0.2}
+
+
+def _augmented_field(z, u):
+    out = np.zeros(N_AUG)
+    _field(z, u, P, out[:8])  # the d rows: d_dot = 0
+    return out
+
+
+@pytest.mark.parametrize('seed', [0, 1, 2])
+def test_jacobian_equals_finite_differences_of_the_field(seed):
+    rng = np.random.default_rng(seed)
+    z = np.concatenate([rng.uniform(-1.0, 1.0, 2), rng.uniform(-0.05, 0.05, 2),
+                        rng.uniform(-2.0, 2.0, 2), rng.uniform(-1.0, 1.0, 2),
+                        rng.uniform(-0.5, 0.5, 2)])
+    u = rng.uniform(-2.0, 2.0, 2)
+    a = _jacobian(z, u, P)
+    num = np.empty((N_AUG, N_AUG))
+    for k in range(N_AUG):
+        h = 1e-6 * max(1.0, abs(z[k]))
+        zp, zm = z.copy(), z.copy()
+        zp[k] += h
+        zm[k] -= h
+        num[:, k] = (_augmented_field(zp, u) - _augmented_field(zm, u)) / (2.0 * h)
+    # central differences: O(h^2) truncation and O(eps |f| / h) rounding, both << 1e-5
+    scale = np.maximum(1.0, np.abs(num))
+    assert np.max(np.abs(a - num) / scale) < 1e-5
+    assert np.all(a[8:] == 0.0) and np.array_equal(a[:4, 4:8], np.eye(4))
+
+
+def _run(events, **monitor):
+    scenario = scenario_from_dict(dict(BASE, events=events,
+                                       monitor=dict(detector='residual', **monitor)))
+    assert scenario.sensors.encoder_cpr == 0 and scenario.sensors.tip_noise_std == 0.0
+    assert np.array_equal(measurement_variances(0, 0.0), np.full(3, 1e-10))
+    return Simulation.from_scenario(scenario).run()
+
+
+def _switches(series):
+    flag = series['residual_flag']
+    idx = np.flatnonzero(np.diff(flag)) + 1
+    return [(int(flag[i - 1]), int(flag[i])) for i in idx], series['t'][idx]
+
+
+@pytest.mark.parametrize('noise', [Q_DIST, 0.1])
+def test_exact_model_without_event_stays_normal(noise):
+    series = _run([], residual_disturbance_noise=noise)
+    switches, _ = _switches(series)
+    assert switches == [(1, 2)] and series['residual_flag'][-1] == 2
+    assert len(series['isolation']) == 0
+
+
+def test_motor_bias_is_estimated_within_half_a_second():
+    """
+    A constant 0.2 N m on motor 1 from t = 2 s: ``d_hat -> (0.2, 0)`` by t = 2.5 s.
+
+    With ideal sensors (the 1e-5 rad measurement floor) the filter may let
+    ``d`` move fast: ``residual_disturbance_noise`` 0.1 N^2 m^2/s instead of
+    the default 1e-3 (tuned for 14-bit encoders, where it takes seconds:
+    0.063 N m left at 2.5 s). Measured max |d_hat - (0.2, 0)| over 2.5-4 s:
+    (5.0e-6, 8.6e-6) N m; 1e-4 leaves a 10x margin, and d_hat is within
+    5e-7 N m of zero before the bias.
+    """
+    series = _run([BIAS], residual_disturbance_noise=0.1)
+    t, d = series['t'], series['disturbance']
+    after = t >= 2.5
+    assert np.max(np.abs(d[after] - [0.2, 0.0])) < 1e-4
+    before = (t >= 1.0) & (t < 2.0)
+    assert np.max(np.abs(d[before])) < 1e-5
+    switches, times = _switches(series)
+    assert switches == [(1, 2), (2, 3)] and 2.0 < times[1] < 2.0 + 0.2
+    true = series['u_motor'] + series['u_ext'] - series['u']
+    assert np.allclose(true[after], [0.2, 0.0], atol=1e-12)
+
+
+def _detector():
+    return ResidualDetector(P, THRESHOLDS, DWELL, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
+                            RELATIVE)
+
+
+def test_series_equals_the_stateful_detector_step_by_step():
+    series = _run([BIAS])
+    t, y, u = series['t'], series['y'], series['u']
+    n = t.shape[0]
+    d = np.full((n, 2), np.nan)
+    stat = np.full(n, np.nan)
+    bound = np.full((n, 2), np.nan)
+    flag = np.zeros(n, dtype=np.int8)
+    done = residual_series(t, y, u, DT, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
+                           THRESHOLDS, RELATIVE, DWELL, P, d, stat, bound, flag)
+    assert done == n
+    # the simulator runs the same kernel with the config's settings
+    assert np.array_equal(d, series['disturbance']) and np.array_equal(flag,
+                                                                       series['residual_flag'])
+    det = _detector()
+    for k in range(n):
+        assert det.update(y[k], u[k], t[k], DT) == flag[k]
+        assert np.array_equal(det.out, np.r_[d[k], stat[k], bound[k]]), k
+    assert det.flag == flag[-1]
+
+
+@pytest.mark.parametrize('bad', ['y', 'u'])
+def test_non_finite_input_raises_and_keeps_the_state(bad):
+    det = _detector()
+    y, u = np.array([0.3, -0.2, 0.01]), np.array([0.5, -0.1])
+    for k in range(20):
+        det.update(y, u, k * DT, DT)
+    state, out = det.state.copy(), det.out.copy()
+    ybad, ubad = y.copy(), u.copy()
+    (ybad if bad == 'y' else ubad)[1] = math.nan
+    with pytest.raises(ValueError, match='non-finite'):
+        det.update(ybad, ubad, 20 * DT, DT)
+    (ybad if bad == 'y' else ubad)[1] = math.inf
+    with pytest.raises(ValueError, match='non-finite'):
+        det.update(ybad, ubad, 20 * DT, DT)
+    assert np.array_equal(det.state, state, equal_nan=True) and np.array_equal(det.out, out)
+    # the series kernel stops at the sample
+    yy, uu = np.tile(y, (5, 1)), np.tile(u, (5, 1))
+    (yy if bad == 'y' else uu)[3, 0] = math.nan
+    flag = np.zeros(5, dtype=np.int8)
+    args = (np.full((5, 2), np.nan), np.full(5, np.nan), np.full((5, 2), np.nan), flag)
+    assert residual_series(np.arange(5) * DT, yy, uu, DT, det.r_var, Q_VEL, Q_DIST,
+                           THRESHOLDS, RELATIVE, DWELL, P, *args) == 3
+    assert flag.tolist()[3:] == [0, 0]
+
+
+# ----------------------------------------------------------------------------
+# Isolation on hand-built sequences
+
+WINDOW = 0.3
+#: Samples: 0.2 s normal (stat 0.5), the exceedance at 0.2 s (flag 2 for the
+#: dwell, then 3 from 0.25 s) to 1.0 s, then normal again.
+N = 1200
+T = np.arange(N) * DT
+START, SWITCH, BACK = 200, 250, 1000
+
+
+def _sequence(d):
+    """Flag and statistic around a disturbance ``d`` (N, 2) present from START to BACK."""
+    flag = np.full(N, 2, dtype=np.int8)
+    flag[:50] = 1
+    flag[SWITCH:BACK] = 3
+    stat = np.full(N, 0.5)
+    stat[START:BACK] = 5.0
+    d = np.array(d, dtype=float)
+    d[:START] = 0.0
+    d[BACK:] = 0.0
+    return flag, stat, d
+
+
+def _isolate(d, u, y):
+    """Return the series kernel's rows, the samples the Isolator decided at, the Isolator."""
+    flag, stat, d = _sequence(d)
+    rows = isolation_series(T, flag, stat, d, u, y, WINDOW, THRESHOLDS, RATIO, MIN_SLOPE,
+                            MIN_FIT, P)
+    iso = Isolator(P, THRESHOLDS, WINDOW)
+    decided = [iso.update(flag[k], stat[k], d[k], u[k], y[k], T[k]) for k in range(N)]
+    steps = np.flatnonzero(decided)
+    return rows, steps, iso
+
+
+def _single(d, u, y=None):
+    y = np.tile([0.4, -0.3, 0.0], (N, 1)) if y is None else y
+    rows, steps, iso = _isolate(d, u, y)
+    assert len(rows) == 1 and steps.tolist() == [START + int(round(WINDOW / DT))]
+    row = dict(zip(RESULT_FIELDS, rows[0]))
+    # the decision comes when the window (from the exceedance at 0.2 s) is full
+    assert row['window_start'] == T[START] and row['time'] == pytest.approx(0.2 + WINDOW)
+    # ... and is cleared when the flag returns to 2
+    assert iso.result['decided'] == 0.0
+    return row
+
+
+def _command():
+    return np.c_[1.0 + 0.5 * np.sin(2 * np.pi * 3 * T), 0.4 * np.cos(2 * np.pi * 2 * T)]
+
+
+def test_joint_1_constant_torque_is_the_indistinguishable_pair():
+    d = np.tile([0.3, 0.0], (N, 1))
+    row = _single(d, _command())
+    assert row['class'] == 3 and row['motor'] == 1 and row['link'] == 1
+    assert row['torque_1'] == pytest.approx(0.3, abs=1e-12)
+    assert row['force_x'] == pytest.approx(0.3 / P.l1, abs=1e-12)
+
+
+def test_joint_1_torque_following_the_command_is_a_loss_of_motor_1():
+    u = _command()
+    d = np.c_[-0.9 * u[:, 0], np.zeros(N)]
+    row = _single(d, u)
+    assert row['class'] == 1 and row['motor'] == 1
+    assert row['efficiency'] == pytest.approx(0.1, abs=1e-9)
+
+
+def test_stuck_motor_1_is_a_fault_without_efficiency():
+    u = _command()
+    d = np.c_[u[START, 0] - u[:, 0], np.zeros(N)]
+    row = _single(d, u)
+    assert row['class'] == 1 and row['motor'] == 1 and math.isnan(row['efficiency'])
+
+
+def test_joint_2_constant_torque_is_motor_2():
+    d = np.tile([0.0, -0.2], (N, 1))
+    row = _single(d, _command())
+    assert row['class'] == 1 and row['motor'] == 2
+    assert row['torque_2'] == pytest.approx(-0.2, abs=1e-12)
+
+
+def test_both_joints_is_a_collision_on_link_2_with_the_tip_force():
+    thc = np.array([0.4, -0.3])
+    force = np.array([1.5, -2.0])
+    jac = rigid_point_jacobian(thc, 2, 1.0, P)
+    d = np.tile(jac.T @ force, (N, 1))
+    y = np.tile([thc[0], thc[1], 0.0], (N, 1))
+    row = _single(d, _command(), y)
+    assert row['class'] == 2 and row['link'] == 2
+    assert abs(row['force_x'] - force[0]) < 1e-9 and abs(row['force_y'] - force[1]) < 1e-9
+
+
+def test_no_decision_before_the_window_is_full():
+    d = np.tile([0.3, 0.0], (N, 1))
+    flag, stat, d = _sequence(d)
+    y = np.tile([0.4, -0.3, 0.0], (N, 1))
+    u = _command()
+    cut = START + int(round(WINDOW / DT))  # the sample that fills the window
+    iso = Isolator(P, THRESHOLDS, WINDOW)
+    for k in range(cut):
+        assert not iso.update(flag[k], stat[k], d[k], u[k], y[k], T[k])
+        assert iso.result['decided'] == 0.0
+    assert iso.update(flag[cut], stat[cut], d[cut], u[cut], y[cut], T[cut])
+    assert len(isolation_series(T[:cut], flag[:cut], stat[:cut], d[:cut], u[:cut], y[:cut],
+                                WINDOW, THRESHOLDS, RATIO, MIN_SLOPE, MIN_FIT, P)) == 0
+    # held while the flag stays 3, cleared at the first sample of flag 2
+    for k in range(cut + 1, BACK):
+        assert not iso.update(flag[k], stat[k], d[k], u[k], y[k], T[k])
+        assert iso.result['decided'] == 1.0
+    iso.update(flag[BACK], stat[BACK], d[BACK], u[BACK], y[BACK], T[BACK])
+    assert iso.result['decided'] == 0.0
