@@ -19,6 +19,7 @@ import subprocess
 import sys
 import time
 
+from diagnostic_msgs.msg import DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.node import Node
@@ -35,6 +36,9 @@ import yaml
 from flexarm_ros.bag import BagWriter, open_bag
 from flexarm_ros.bag.offline import write_sim_bag
 from flexarm_ros.contract.codec import encode_clock as clock_bytes
+from flexarm_ros.contract.diagnostics import isolation_result
+from flexarm_ros.contract.topics import ISOLATION_QOS
+from flexarm_ros.core.isolation import RESULT_FIELDS
 from flexarm_ros.core.scenario import apply_overrides, load_scenario
 from flexarm_ros.core.simulator import Simulation
 from flexarm_ros.nodes.common import (
@@ -56,8 +60,9 @@ DEEP_RELIABLE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                            reliability=ReliabilityPolicy.RELIABLE)
 DEEP_BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                               reliability=ReliabilityPolicy.BEST_EFFORT)
-#: The re-diagnosis run: the shortened fault of test_graph_lockstep (flag 1 -> 2 -> 3).
-FAULT = ['duration=2.0', 'events[0].start=1.0', 'monitor.dwell=0.2']
+#: The re-diagnosis run: the shortened fault of test_graph_lockstep (flag 1 -> 2 -> 3),
+#: with both detectors (the residual one and its isolation publish too).
+FAULT = ['duration=2.0', 'events[0].start=1.0', 'monitor.dwell=0.2', 'monitor.detector=both']
 #: What the re-diagnosis replays (relative to the recorded namespace).
 INPUTS = ['encoders', 'tip_deflection/stamped', 'torque_command', 'reference']
 
@@ -363,6 +368,13 @@ def test_publisher_qos_follows_the_recorded_offers():
     assert fallback_qos(CMD, NS) == COMMAND_QOS
     assert fallback_qos(EVENTS, NS) == EVENTS_QOS
     assert fallback_qos('/arm9/sim/state') == SENSOR_QOS
+    # the residual detector's: per sample as the monitor's, the decisions transient local
+    assert fallback_qos(f'{NS}/monitor/disturbance', NS) == COMMAND_QOS
+    assert fallback_qos(f'{NS}/monitor/residual_flag', NS) == COMMAND_QOS
+    assert fallback_qos(f'{NS}/monitor/isolation', NS) == ISOLATION_QOS
+    assert fallback_qos('/arm9/monitor/isolation') == ISOLATION_QOS
+    qos = publisher_qos([], f'{NS}/monitor/isolation', NS)
+    assert (qos.durability, qos.depth) == (DurabilityPolicy.TRANSIENT_LOCAL, 10)
 
 
 def test_lateness_summary():
@@ -698,6 +710,7 @@ def deep_node_qos(monkeypatch):
     monkeypatch.setattr(observer, 'COMMAND_QOS', DEEP_RELIABLE)
     name = 'INPUT_QOS' if hasattr(monitor, 'INPUT_QOS') else 'SENSOR_QOS'
     monkeypatch.setattr(monitor, name, DEEP_BEST_EFFORT)
+    monkeypatch.setattr(monitor, 'COMMAND_INPUT_QOS', DEEP_RELIABLE)  # the residual detector's
 
 
 @pytest.mark.slow
@@ -709,6 +722,7 @@ def test_rediagnosis_reproduces_the_recorded_estimates_and_flags(
     series = Simulation.from_scenario(scenario).run()
     n = scenario.n_steps
     assert sorted(set(series['flag'].tolist())) == [1, 2, 3]
+    assert sorted(set(series['residual_flag'].tolist())) == [1, 2, 3] and len(series['isolation'])
     bag = write_sim_bag(tmp_path / 'run.mcap', scenario, series, namespace=arm.ns)
 
     # the parameter file of the recorded run, from the bag
@@ -720,6 +734,7 @@ def test_rediagnosis_reproduces_the_recorded_estimates_and_flags(
     assert doc[f'{arm.ns}/observer']['ros__parameters']['observer']['eta'] == \
         expected['observer']['observer.eta']
     assert doc[f'{arm.ns}/monitor']['ros__parameters']['monitor']['dwell'] == 0.2
+    assert doc[f'{arm.ns}/monitor']['ros__parameters']['monitor']['detector'] == 'both'
 
     args = ['--ros-args', '-r', f'__ns:={arm.ns}', '--params-file', os.fspath(params),
             '-p', 'use_sim_time:=true']
@@ -728,6 +743,9 @@ def test_rediagnosis_reproduces_the_recorded_estimates_and_flags(
         'eps': (Float64, 'monitor/epsilon', DEEP_RELIABLE),
         'flag': (UInt8, 'monitor/flag', DEEP_RELIABLE),
         'stamped': (JointState, 'monitor/stamped', DEEP_RELIABLE),
+        'd': (JointState, 'monitor/disturbance', DEEP_RELIABLE),
+        'rflag': (UInt8, 'monitor/residual_flag', DEEP_RELIABLE),
+        'iso': (DiagnosticStatus, 'monitor/isolation', ISOLATION_QOS),
     }, name='rediagnosis', namespace=arm.ns))
     observer = ros.add(ObserverNode(context=ros.context, cli_args=args))
     monitor = ros.add(MonitorNode(context=ros.context, cli_args=args))
@@ -747,12 +765,14 @@ def test_rediagnosis_reproduces_the_recorded_estimates_and_flags(
 
     def caught_up():
         ros.check()
-        return col.count('xhat') >= n and col.count('flag') >= n and observer.steps >= n
+        return (col.count('xhat') >= n and col.count('flag') >= n and observer.steps >= n
+                and col.count('d') >= n and col.count('rflag') >= n)
     try:
         wait_for(caught_up, 120.0, 'the re-diagnosis to catch up')
     except AssertionError as exc:
         raise AssertionError(
             f"{exc}: {col.count('xhat')} estimates, {col.count('flag')} flags, "
+            f"{col.count('d')} disturbances, "
             f'{observer.steps} observer steps of {n} ({observer.samples_lost} samples lost, '
             f'{observer.held_input_steps} held inputs), {monitor.samples} monitor samples '
             f'({monitor.stale} stale); replay: {proc.stdout}') from None
@@ -782,3 +802,23 @@ def test_rediagnosis_reproduces_the_recorded_estimates_and_flags(
     stamped = col.get('stamped')
     if stamped:  # once the monitor publishes monitor/stamped
         assert [int(round(m.position[1])) for m in stamped] == recorded_flags
+    # the residual detector's topics, as recorded
+    with open_bag(bag) as reader:
+        recorded_d = {ns_from_stamp(m.header.stamp): np.array(m.effort) for m in
+                      map(reader.decode, reader.messages(f'{arm.ns}/monitor/disturbance'))}
+        recorded_rflags = [reader.decode(m).data
+                           for m in reader.messages(f'{arm.ns}/monitor/residual_flag')]
+        recorded_iso = [isolation_result(reader.decode(m))
+                        for m in reader.messages(f'{arm.ns}/monitor/isolation')]
+    got_d = {ns_from_stamp(m.header.stamp): np.array(m.effort) for m in col.get('d')}
+    assert sorted(got_d) == sorted(recorded_d) and len(got_d) == n
+    diff = max(np.max(np.abs(got_d[t] - recorded_d[t])) for t in recorded_d)
+    assert diff <= 1e-9, f'max |d_hat - recorded| = {diff:.3g}'
+    assert [m.data for m in col.get('rflag')] == recorded_rflags
+    assert 3 in recorded_rflags and len(recorded_iso) == len(series['isolation'])
+    got_iso = [isolation_result(m) for m in col.get('iso')]
+    assert len(got_iso) == len(recorded_iso)
+    for got_row, rec_row in zip(got_iso, recorded_iso):
+        a = np.array([got_row[k] for k in RESULT_FIELDS])
+        b = np.array([rec_row[k] for k in RESULT_FIELDS])
+        assert np.array_equal(np.isnan(a), np.isnan(b)) and np.nanmax(np.abs(a - b)) <= 1e-9

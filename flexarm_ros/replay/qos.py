@@ -12,7 +12,8 @@ before its subscribers acknowledge it. The synthesized ``/clock`` offers
 from rclpy.qos import (
     DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy)
 
-from flexarm_ros.contract.topics import CLOCK_QOS, COMMAND_QOS, EVENTS_QOS, SENSOR_QOS, Topics
+from flexarm_ros.contract.topics import (
+    CLOCK_QOS, COMMAND_QOS, EVENTS_QOS, ISOLATION_QOS, SENSOR_QOS, Topics)
 
 __all__ = ['MIN_RELIABLE_DEPTH', 'REPLAY_CLOCK_QOS', 'fallback_qos', 'publisher_qos']
 
@@ -33,6 +34,9 @@ REPLAY_CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=MIN_RELIABL
 _SENSOR_TOPICS = (Topics.ENCODERS, Topics.TIP_DEFLECTION, Topics.TIP_DEFLECTION_STAMPED,
                   Topics.ESTIMATED_STATE, Topics.ESTIMATED_ENCODERS, Topics.SIM_STATE)
 
+#: Contract QoS of the other topics that are not reliable, volatile, keep last 10.
+_OWN_QOS = {Topics.EVENTS: EVENTS_QOS, Topics.ISOLATION: ISOLATION_QOS}
+
 
 def fallback_qos(topic, namespace=None):
     """
@@ -49,8 +53,10 @@ def fallback_qos(topic, namespace=None):
     -------
     rclpy.qos.QoSProfile
         Sensor data (best effort, keep last 5) for the sensor and estimate
-        streams, the events profile for ``sim/events``, the clock profile for
-        ``/clock``, reliable keep last 10 otherwise.
+        streams, the events profile for ``sim/events``, the isolation profile
+        (transient local: a late joiner gets the latest decisions) for
+        ``monitor/isolation``, the clock profile for ``/clock``, reliable keep
+        last 10 otherwise.
 
     """
     if topic == Topics.CLOCK:
@@ -60,13 +66,11 @@ def fallback_qos(topic, namespace=None):
         rel = topic[len(namespace) + 1:]
     else:
         rel = topic.lstrip('/')
-        rel = next((r for r in _SENSOR_TOPICS + (Topics.EVENTS,) if rel.endswith('/' + r)),
+        rel = next((r for r in _SENSOR_TOPICS + tuple(_OWN_QOS) if rel.endswith('/' + r)),
                    rel)
     if rel in _SENSOR_TOPICS:
         return SENSOR_QOS
-    if rel == Topics.EVENTS:
-        return EVENTS_QOS
-    return COMMAND_QOS
+    return _OWN_QOS.get(rel, COMMAND_QOS)
 
 
 def publisher_qos(profiles, topic, namespace=None):
