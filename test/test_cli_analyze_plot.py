@@ -131,6 +131,81 @@ def test_analyze_with_a_scenario_file(fault, tmp_path):
     assert len(summary['events']) == 1  # the recorded events, not the scenario's
 
 
+@pytest.fixture(scope='module')
+def residual_fault(tmp_path_factory):
+    """Run the shortened fault with both detectors: bag, summary and series of flexarm-sim."""
+    base = tmp_path_factory.mktemp('residual')
+    bag = base / 'fault.mcap'
+    rc = sim_main(['actuator_fault', *OVERRIDES, '-p', 'monitor.detector=both', '--record',
+                   str(bag), '--quiet', '--summary', str(base / 'sim.json'), '--save',
+                   str(base / 'sim.npz')])
+    assert rc == 0
+    return {'dir': base, 'bag': bag, 'summary': json.loads((base / 'sim.json').read_text()),
+            'series': dict(np.load(base / 'sim.npz'))}
+
+
+RESIDUAL_KEYS = ('disturbance', 'residual_stat', 'residual_flag')
+
+
+def test_analyze_reruns_the_residual_detector(residual_fault, capsys):
+    out = residual_fault['dir'] / 'analyze.json'
+    save = residual_fault['dir'] / 'rerun.npz'
+    assert analyze_main([str(residual_fault['bag']), '--summary', str(out), '--save',
+                         str(save)]) == 0
+    stdout = capsys.readouterr().out
+    summary = json.loads(out.read_text())
+    sim = residual_fault['summary']
+    assert [(s['from'], s['to']) for s in sim['residual']['flag_switches']] == [(1, 2), (2, 3)]
+    assert summary['residual'] == sim['residual']
+    assert len(summary['residual']['isolation']) == 1
+    rec = summary['recorded_residual_detector']
+    assert rec['samples'] == 5000 and rec['flag_switches_equal'] and rec['flag_mismatches'] == 0
+    assert rec['max_abs_disturbance_diff'] == 0.0
+    assert 'recorded residual detector vs re-run over 5000 samples: flag switches equal (2), ' \
+           '0 flag samples differ, max |d d_hat| = 0 N m' in stdout
+    assert 'isolation at ' in stdout
+    data = np.load(save)
+    for key in RESIDUAL_KEYS:
+        np.testing.assert_array_equal(data[key], residual_fault['series'][key], err_msg=key)
+
+
+def test_analyze_residual_detector_on_a_paper_bag(fault, residual_fault, tmp_path):
+    """The inputs do not depend on the detector: the re-run equals the run with both."""
+    out = tmp_path / 'r.json'
+    assert analyze_main([str(fault['bag']), '-p', 'monitor.detector=residual', '--summary',
+                         str(out), '--quiet']) == 0
+    summary = json.loads(out.read_text())
+    assert summary['residual'] == residual_fault['summary']['residual']
+    assert 'recorded_residual_detector' not in summary
+    # without the override, a paper bag gets no residual part
+    out = tmp_path / 'p.json'
+    assert analyze_main([str(fault['bag']), '--summary', str(out), '--quiet']) == 0
+    assert 'residual' not in json.loads(out.read_text())
+
+
+def test_analyze_residual_override_differs_from_the_recording(residual_fault, tmp_path):
+    out = tmp_path / 'o.json'
+    assert analyze_main([str(residual_fault['bag']), '-p', 'monitor.residual_dwell=1',
+                         '--summary', str(out), '--quiet']) == 0
+    summary = json.loads(out.read_text())
+    switches = summary['residual']['flag_switches']
+    recorded = residual_fault['summary']['residual']['flag_switches']
+    assert switches[0]['t'] == pytest.approx(recorded[0]['t'] + 1.0 - 0.05, abs=0.05)
+    rec = summary['recorded_residual_detector']
+    assert rec['flag_switches_equal'] is False and rec['flag_mismatches'] > 0
+    assert rec['max_abs_disturbance_diff'] == 0.0  # the dwell does not change d_hat
+
+
+def test_plot_draws_the_residual_detector(residual_fault, tmp_path, capsys):
+    out = tmp_path / 'figs'
+    assert plot_main([str(residual_fault['bag']), '--out', str(out), '--formats', 'png',
+                      '--quiet']) == 0
+    written = capsys.readouterr().out.split()
+    assert written == [str(out / f'actuator_fault_{fig}.png') for fig in FIGURES]
+    data = (out / 'actuator_fault_residual.png').read_bytes()
+    assert data.startswith(PNG) and len(data) > 5000
+
+
 @pytest.mark.parametrize('make, text', [
     (lambda d: d / 'missing.mcap', 'missing.mcap'),
     (lambda d: _file(d / 'junk.mcap', b'this is not an mcap file' * 10), 'junk.mcap'),
