@@ -23,16 +23,17 @@ from flexarm_ros.core.simulator import Simulation
 
 P = params_scalar(model_params())
 #: The detector's settings of config/flexarm.yaml.
-THRESHOLDS = np.array([0.05, 0.04])
+THRESHOLDS = np.array([0.03, 0.012])
 DWELL = 0.05
+ACTIVATION = 2.0
 RELATIVE = 0.1
 Q_VEL = 1e-3
 Q_DIST = 1e-3
 DT = 1e-3
 #: A 4 s run from the paper's initial state, ideal sensors (the default profile).
-BASE = {'name': 'residual', 'duration': 4.0, 'dt': DT,
+BASE = {'name': 'residual', 'duration': 5.0, 'dt': DT,
         'initial_state': ['pi/8', '-pi/8', 0.01, 0, 'pi/20', 0, 0, 0]}
-BIAS = {'type': 'actuator_fault', 'start': 2.0, 'end': None, 'motor': 1, 'mode': 'bias',
+BIAS = {'type': 'actuator_fault', 'start': 3.0, 'end': None, 'motor': 1, 'mode': 'bias',
         'bias': 0.2}
 
 
@@ -87,30 +88,31 @@ def test_exact_model_without_event_stays_normal(noise):
 
 def test_motor_bias_is_estimated_within_half_a_second():
     """
-    A constant 0.2 N m on motor 1 from t = 2 s: ``d_hat -> (0.2, 0)`` by t = 2.5 s.
+    A constant 0.2 N m on motor 1 from t = 3 s: ``d_hat -> (0.2, 0)`` by t = 3.5 s.
 
     With ideal sensors (the 1e-5 rad measurement floor) the filter may let
     ``d`` move fast: ``residual_disturbance_noise`` 0.1 N^2 m^2/s instead of
     the default 1e-3 (tuned for 14-bit encoders, where it takes seconds:
-    0.063 N m left at 2.5 s). Measured max |d_hat - (0.2, 0)| over 2.5-4 s:
-    (5.0e-6, 8.6e-6) N m; 1e-4 leaves a 10x margin, and d_hat is within
-    5e-7 N m of zero before the bias.
+    0.063 N m left 0.5 s after the step). Measured max |d_hat - (0.2, 0)| over 3.5-5 s:
+    (1.0e-5, 2.1e-5) N m; 1e-4 leaves a 5x margin, and d_hat is within
+    5e-7 N m of zero before the bias (the margin 1e-5: 20x).
     """
     series = _run([BIAS], residual_disturbance_noise=0.1)
     t, d = series['t'], series['disturbance']
-    after = t >= 2.5
+    after = t >= 3.5
     assert np.max(np.abs(d[after] - [0.2, 0.0])) < 1e-4
-    before = (t >= 1.0) & (t < 2.0)
+    before = (t >= 1.0) & (t < 3.0)
     assert np.max(np.abs(d[before])) < 1e-5
     switches, times = _switches(series)
-    assert switches == [(1, 2), (2, 3)] and 2.0 < times[1] < 2.0 + 0.2
+    assert switches == [(1, 2), (2, 3)] and times[0] >= ACTIVATION
+    assert 3.0 < times[1] < 3.0 + 0.2
     true = series['u_motor'] + series['u_ext'] - series['u']
     assert np.allclose(true[after], [0.2, 0.0], atol=1e-12)
 
 
 def _detector():
     return ResidualDetector(P, THRESHOLDS, DWELL, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
-                            RELATIVE)
+                            RELATIVE, ACTIVATION)
 
 
 def test_series_equals_the_stateful_detector_step_by_step():
@@ -122,7 +124,7 @@ def test_series_equals_the_stateful_detector_step_by_step():
     bound = np.full((n, 2), np.nan)
     flag = np.zeros(n, dtype=np.int8)
     done = residual_series(t, y, u, DT, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
-                           THRESHOLDS, RELATIVE, DWELL, P, d, stat, bound, flag)
+                           THRESHOLDS, RELATIVE, DWELL, ACTIVATION, P, d, stat, bound, flag)
     assert done == n
     # the simulator runs the same kernel with the config's settings
     assert np.array_equal(d, series['disturbance']) and np.array_equal(flag,
@@ -155,7 +157,7 @@ def test_non_finite_input_raises_and_keeps_the_state(bad):
     flag = np.zeros(5, dtype=np.int8)
     args = (np.full((5, 2), np.nan), np.full(5, np.nan), np.full((5, 2), np.nan), flag)
     assert residual_series(np.arange(5) * DT, yy, uu, DT, det.r_var, Q_VEL, Q_DIST,
-                           THRESHOLDS, RELATIVE, DWELL, P, *args) == 3
+                           THRESHOLDS, RELATIVE, DWELL, ACTIVATION, P, *args) == 3
     assert flag.tolist()[3:] == [0, 0]
 
 
