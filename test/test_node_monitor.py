@@ -309,3 +309,48 @@ def test_executable_refuses_invalid_parameters(ros):
             proc.communicate()
     assert proc.returncode == 1
     assert 'invalid parameters' in err and 'monitor.threshold' in err
+
+
+def test_residual_mode_publishes_the_residual_detector_only(ros, ns, cleanup):
+    """Detector residual: d_hat and its flag, no paper outputs; a NaN command changes nothing."""
+    rec = ros.add(Recorder(ros.context, {
+        'eps': (Float64, 'monitor/epsilon', COMMAND_QOS),
+        'flag': (UInt8, 'monitor/flag', COMMAND_QOS),
+        'd': (JointState, 'monitor/disturbance', COMMAND_QOS),
+        'rflag': (UInt8, 'monitor/residual_flag', COMMAND_QOS),
+        'diag': (DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS),
+    }, name='feeder', namespace=ns))
+    pubs = {topic: rec.create_publisher(JointState, topic, qos) for topic, qos in (
+        ('encoders', SENSOR_QOS), ('estimated_encoders', SENSOR_QOS),
+        ('tip_deflection/stamped', SENSOR_QOS), ('torque_command', COMMAND_QOS))}
+    mon = ros.add(MonitorNode(context=ros.context, namespace=ns, parameter_overrides=[
+        Parameter('monitor.detector', value='residual')]))
+    for pub in pubs.values():
+        wait_for(lambda: pub.get_subscription_count() > 0, 5.0, pub.topic_name)
+    for key in ('d', 'rflag'):
+        wait_for(lambda: rec.subscriptions_by_key[key].get_publisher_count() > 0, 5.0, key)
+
+    def send(k, command=(0.1, -0.05)):
+        stamp = stamp_from_ns(k * 1_000_000)
+        pubs['encoders'].publish(joint_state(stamp, JOINTS, position=[0.3, -0.2]))
+        pubs['estimated_encoders'].publish(joint_state(stamp, JOINTS, position=[0.3, -0.2]))
+        pubs['tip_deflection/stamped'].publish(joint_state(stamp, ['tip'], position=[0.0]))
+        pubs['torque_command'].publish(joint_state(stamp, JOINTS, effort=list(command)))
+
+    for k in range(50):
+        send(k)
+    wait_for(lambda: mon.residual_samples >= 50, 10.0, 'the residual detector to step')
+    state = mon.residual.state.copy()
+    send(50, command=(math.nan, 0.0))  # a bad command: logged, dropped, state kept
+    wait_for(lambda: mon.rejected >= 1, 10.0, 'the bad command to be rejected')
+    assert np.array_equal(mon.residual.state, state, equal_nan=True)
+    for k in range(51, 60):
+        send(k)
+    wait_for(lambda: mon.residual_samples >= 59 and rec.count('d') >= 59, 10.0,
+             'the detector to go on after the bad command')
+    assert rec.count('rflag') == rec.count('d') and mon.samples >= 59
+    assert rec.count('eps') == 0 and rec.count('flag') == 0  # the paper's outputs: none
+    status = wait_for(lambda: [s for m in rec.get('diag') for s in m.status
+                               if s.name == mon.status_name], 5.0, 'a status')
+    assert status[-1].message.startswith('residual detector: ')
+    assert {kv.key for kv in status[-1].values} >= {'residual_flag', 'residual_d1'}
