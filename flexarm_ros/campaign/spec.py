@@ -128,25 +128,29 @@ class SensorDist(_Model):
         return v
 
 
+def _positive_values(v, what):
+    """Return the finite values > 0 of a grid list, sorted without repeats."""
+    if any(not (x > 0 and math.isfinite(x)) for x in v):
+        raise ValueError(f'{what} must be finite and > 0')
+    return sorted({float(x) for x in v})
+
+
+def _dwell_values(v):
+    """Return the finite dwells >= 0 of a grid list, sorted without repeats."""
+    if any(not (x >= 0 and math.isfinite(x)) for x in v):
+        raise ValueError('dwells must be finite and >= 0')
+    return sorted({float(x) for x in v})
+
+
 class DetectorGrid(_Model):
     """Monitor settings compared on every run (each pair re-run on the run's epsilon)."""
 
     threshold: typing.List[float] = Field([0.05], min_length=1, description='eps bar [rad^2]')
     dwell: typing.List[float] = Field([1.5], min_length=1, description='t_d [s]')
 
-    @pydantic.field_validator('threshold')
-    @classmethod
-    def _thr(cls, v):
-        if any(not (x > 0 and math.isfinite(x)) for x in v):
-            raise ValueError('thresholds must be finite and > 0')
-        return sorted({float(x) for x in v})
-
-    @pydantic.field_validator('dwell')
-    @classmethod
-    def _dwell(cls, v):
-        if any(not (x >= 0 and math.isfinite(x)) for x in v):
-            raise ValueError('dwells must be finite and >= 0')
-        return sorted({float(x) for x in v})
+    _thr = pydantic.field_validator('threshold')(
+        classmethod(lambda cls, v: _positive_values(v, 'thresholds')))
+    _dwell = pydantic.field_validator('dwell')(classmethod(lambda cls, v: _dwell_values(v)))
 
 
 class ResidualGrid(_Model):
@@ -156,19 +160,9 @@ class ResidualGrid(_Model):
                                       description='multipliers of monitor.residual_threshold')
     dwell: typing.List[float] = Field([0.05], min_length=1, description='dwell [s]')
 
-    @pydantic.field_validator('scale')
-    @classmethod
-    def _scale(cls, v):
-        if any(not (x > 0 and math.isfinite(x)) for x in v):
-            raise ValueError('scales must be finite and > 0')
-        return sorted({float(x) for x in v})
-
-    @pydantic.field_validator('dwell')
-    @classmethod
-    def _dwell(cls, v):
-        if any(not (x >= 0 and math.isfinite(x)) for x in v):
-            raise ValueError('dwells must be finite and >= 0')
-        return sorted({float(x) for x in v})
+    _scale = pydantic.field_validator('scale')(
+        classmethod(lambda cls, v: _positive_values(v, 'scales')))
+    _dwell = pydantic.field_validator('dwell')(classmethod(lambda cls, v: _dwell_values(v)))
 
 
 class ObserverGrid(_Model):

@@ -41,7 +41,8 @@ import math
 import numpy as np
 
 from ._jit import njit
-from .model import _outputs_into, accel, accel_jacobian, solve_mass
+from .model import (_outputs_into, accel, accel_jacobian, generalized_input, input_matrix,
+                    output_matrix, solve_mass)
 from .monitor import monitor_update
 
 __all__ = ['N_AUG', 'STATE_SIZE', 'U_TAU', 'ResidualDetector', 'measurement_variances',
@@ -101,15 +102,29 @@ def residual_init(state, y):
 
 
 @njit
+def _force(z, u, p):
+    """Generalized force ``G (u + d)`` (4,) of the augmented state ``z``."""
+    ud = np.empty(2)
+    ud[0] = u[0] + z[8]
+    ud[1] = u[1] + z[9]
+    return generalized_input(ud, p)
+
+
+@njit
+def _symmetrize_into(pn, pm):
+    """Write the symmetric part of ``pn`` into ``pm``."""
+    for i in range(N_AUG):
+        pm[i, i] = pn[i, i]
+        for j in range(i):
+            m = 0.5 * (pn[i, j] + pn[j, i])
+            pm[i, j] = m
+            pm[j, i] = m
+
+
+@njit
 def _field(z, u, p, out):
     """Write ``(qdot, qddot)`` (8,) of the augmented model under ``u + d`` into ``out``."""
-    tau = np.empty(4)
-    ud1 = u[1] + z[9]
-    tau[0] = u[0] + z[8]
-    tau[1] = ud1
-    tau[2] = p.dphi10 * ud1
-    tau[3] = p.dphi20 * ud1
-    qdd = accel(z[:4], z[4:8], tau, p)
+    qdd = accel(z[:4], z[4:8], _force(z, u, p), p)
     for i in range(4):
         out[i] = z[4 + i]
         out[4 + i] = qdd[i]
@@ -118,20 +133,9 @@ def _field(z, u, p, out):
 @njit
 def _jacobian(z, u, p):
     """Jacobian ``A`` (10, 10) of the augmented field at ``z`` under ``u``."""
-    tau = np.empty(4)
-    ud1 = u[1] + z[9]
-    tau[0] = u[0] + z[8]
-    tau[1] = ud1
-    tau[2] = p.dphi10 * ud1
-    tau[3] = p.dphi20 * ud1
     zero = np.zeros((4, 8))
-    _, dqdd = accel_jacobian(z[:4], z[4:8], tau, zero, p)
-    g = np.zeros((4, 2))
-    g[0, 0] = 1.0
-    g[1, 1] = 1.0
-    g[2, 1] = p.dphi10
-    g[3, 1] = p.dphi20
-    bg = solve_mass(z[:4], g, p)
+    _, dqdd = accel_jacobian(z[:4], z[4:8], _force(z, u, p), zero, p)
+    bg = solve_mass(z[:4], input_matrix(p), p)
     a = np.zeros((N_AUG, N_AUG))
     for i in range(4):
         a[i, 4 + i] = 1.0
@@ -169,24 +173,14 @@ def _predict(z, pm, u, dt, q_vel, q_dist, p):
         pn[i, i] += q_vel * dt
     pn[8, 8] += q_dist * dt
     pn[9, 9] += q_dist * dt
-    for i in range(N_AUG):
-        for j in range(i):
-            m = 0.5 * (pn[i, j] + pn[j, i])
-            pn[i, j] = m
-            pn[j, i] = m
-    pm[:, :] = pn
+    _symmetrize_into(pn, pm)
 
 
 @njit
 def _update(z, pm, y, r_var, p):
     """Correct ``z`` and ``pm`` in place with the sample ``y`` (3,)."""
     h = np.zeros((3, N_AUG))
-    h[0, 0] = 1.0
-    h[1, 1] = 1.0
-    h[1, 2] = p.dphi10
-    h[1, 3] = p.dphi20
-    h[2, 2] = p.phi1e / p.l2 - p.dphi10
-    h[2, 3] = p.phi2e / p.l2 - p.dphi20
+    h[:, :4] = output_matrix(p)
     yh = np.empty(3)
     _outputs_into(z, p, yh)
     ph = pm @ h.T
@@ -197,13 +191,7 @@ def _update(z, pm, y, r_var, p):
     for i in range(N_AUG):
         for j in range(3):
             z[i] += gain[i, j] * (y[j] - yh[j])
-    pn = pm - gain @ s @ gain.T
-    for i in range(N_AUG):
-        for j in range(i):
-            m = 0.5 * (pn[i, j] + pn[j, i])
-            pn[i, j] = m
-            pn[j, i] = m
-    pm[:, :] = pn
+    _symmetrize_into(pm - gain @ s @ gain.T, pm)
 
 
 @njit
