@@ -38,6 +38,6 @@
       residual_relative: 0.1             # bound = threshold + relative x low-passed |u|
       residual_dwell: 0.05               # [s]
       residual_activation: 2.0           # least time below the bounds before the first 1 -> 2 [s]
-      residual_window: 0.3               # isolation window [s]
+      residual_window: 0.5               # isolation window [s]
       residual_velocity_noise: 1.0e-3    # filter white accelerations [rad^2/s^3]
       residual_disturbance_noise: 1.0e-3 # random walk of d [N^2 m^2/s]

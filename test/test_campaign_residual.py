@@ -4,6 +4,7 @@ import json
 import math
 import os
 
+import numpy as np
 import pytest
 
 from flexarm_ros.campaign.engine import run_campaign
@@ -64,9 +65,10 @@ def test_residual_rows_equal_the_simulations_residual_detector():
     assert ev['detected'] and row['detection_delay'] == pytest.approx(ev['detection_delay'],
                                                                       abs=1e-12)
     assert row['detection_delay'] < 0.5  # a 0.4-0.6 N m bias
-    # a bias of motor 1 is half of the indistinguishable pair; of motor 2 it is a fault
+    # a bias of motor 1 is a torque on joint 1, as a link-1 contact; of motor 2 a fault
     assert row['indistinguishable'] == (facts_motor(row) == 1)
     assert row['where_ok'] == 1.0, (row['truth'], row['decision'])
+    assert row.get('hint_ok', 1.0) == 1.0  # a bias does not follow the command
     # the isolated size is the bias, to within what the window's rise leaves
     est = row[f'torque_{facts_motor(row)}_est']
     assert est == pytest.approx(row['bias'], rel=0.35)
@@ -86,39 +88,61 @@ def _fact(kind, motor=0, link=0, mode=''):
     return {'kind': kind, 'motor': motor, 'link': link, 'mode': mode, 'event_start': 10.0}
 
 
-def _decision(cls, motor=0, link=0):
+def _decision(cls, motor=0, link=0, follows=0.0):
     return {'class': float(cls), 'motor': float(motor), 'link': float(link), 'time': 10.3,
-            'torque_1': 0.1, 'torque_2': 0.0}
+            'torque_1': 0.1, 'torque_2': 0.0, 'follows': follows}
 
 
-@pytest.mark.parametrize('facts, decision, pair, class_ok, where_ok', [
-    (_fact('actuator_fault', motor=1, mode='efficiency'), _decision(1, motor=1), False, 1, 1),
-    (_fact('actuator_fault', motor=1, mode='efficiency'), _decision(3, 1, 1), False, 0, 0),
-    (_fact('actuator_fault', motor=2, mode='zero'), _decision(1, motor=1), False, 1, 0),
-    (_fact('actuator_fault', motor=1, mode='bias'), _decision(3, 1, 1), True, 1, 1),
-    (_fact('actuator_fault', motor=1, mode='bias'), _decision(1, motor=1), True, 1, 1),
-    (_fact('actuator_fault', motor=1, mode='bias'), _decision(2, link=2), True, 0, 0),
-    (_fact('collision', link=1), _decision(3, 1, 1), True, 1, 1),
-    (_fact('collision', link=2), _decision(2, link=2), False, 1, 1),
-    (_fact('collision', link=2), _decision(1, motor=2), False, 0, 0),
+NAN = math.nan
+
+
+@pytest.mark.parametrize('facts, decision, pair, class_ok, where_ok, hint_ok', [
+    (_fact('actuator_fault', motor=1, mode='efficiency'), _decision(3, 1, 1, 1.0), True, NAN,
+     1, 1),
+    (_fact('actuator_fault', motor=1, mode='efficiency'), _decision(3, 1, 1, 0.0), True, NAN,
+     1, 0),
+    (_fact('actuator_fault', motor=1, mode='bias'), _decision(3, 1, 1, 0.0), True, NAN, 1, 1),
+    (_fact('actuator_fault', motor=1, mode='bias'), _decision(2, link=2), True, NAN, 0, NAN),
+    (_fact('collision', link=1), _decision(3, 1, 1, 0.0), True, NAN, 1, 1),
+    (_fact('collision', link=1), _decision(3, 1, 1, 1.0), True, NAN, 1, 0),
+    (_fact('actuator_fault', motor=2, mode='zero'), _decision(1, motor=2, follows=1.0), False,
+     1, 1, NAN),
+    (_fact('actuator_fault', motor=2, mode='zero'), _decision(2, link=2), False, 0, 0, NAN),
+    (_fact('collision', link=2), _decision(2, link=2), False, 1, 1, NAN),
+    (_fact('collision', link=2), _decision(1, motor=2), False, 0, 0, NAN),
 ])
-def test_scoring_of_a_decision(facts, decision, pair, class_ok, where_ok):
+def test_scoring_of_a_decision(facts, decision, pair, class_ok, where_ok, hint_ok):
     out = _scored(facts, decision)
     assert out['indistinguishable'] is pair
-    assert (out['class_ok'], out['where_ok']) == (class_ok, where_ok)
+
+    def same(a, b):
+        return (math.isnan(a) and math.isnan(b)) or a == b
+
+    assert same(out['class_ok'], class_ok) and same(out['where_ok'], where_ok)
+    assert same(out.get('hint_ok', NAN), hint_ok)
     assert out['isolation_delay'] == pytest.approx(0.3)
     assert decision_label(None) == 'none' and truth_label(_fact('none')) == 'none'
-    assert math.isnan(_scored(facts, None)['class_ok'])
+    assert math.isnan(_scored(facts, None)['where_ok'])
+
+
+def test_a_link_2_contact_through_a_joint_is_degenerate():
+    facts = _fact('collision', link=2)
+    out = _scored(facts, _decision(1, motor=2), true=np.array([0.004, -0.3]))
+    assert out['degenerate'] and out['degenerate_ok'] == 1.0 and math.isnan(out['where_ok'])
+    out = _scored(facts, _decision(1, motor=2), true=np.array([0.1, -0.3]))
+    assert not out['degenerate'] and out['where_ok'] == 0.0
+    assert out['torque_1_true'] == 0.1 and out['torque_2_true'] == -0.3
 
 
 def test_confusion_counts_and_accuracies():
     base = {'detector': 'residual', 'threshold': 1.0, 'dwell': 0.05, 'converged': True,
             'convergence_time': 0.5, 'event_start': 10.0, 'isolation_delay': 0.3}
     rows = []
-    for facts, decision in [(_fact('actuator_fault', motor=1, mode='zero'), _decision(1, 1)),
+    for facts, decision in [(_fact('actuator_fault', motor=1, mode='zero'),
+                             _decision(3, 1, 1, 1.0)),
                             (_fact('actuator_fault', motor=2, mode='zero'), _decision(1, 2)),
                             (_fact('collision', link=2), _decision(1, 2)),
-                            (_fact('collision', link=1), _decision(3, 1, 1)),
+                            (_fact('collision', link=1), _decision(3, 1, 1, 1.0)),
                             (_fact('actuator_fault', motor=1, mode='bias'), None)]:
         rows.append(dict(base, **facts, **_scored(facts, decision)))
     rows.append(dict(rows[0], detector='paper'))  # another detector's row is not counted
@@ -126,10 +150,12 @@ def test_confusion_counts_and_accuracies():
     assert set(conf['matrix']) == set(TRUTHS)
     assert conf['matrix']['collision link 2']['fault motor 2'] == 1
     assert conf['matrix']['collision link 1'][PAIR] == 1
+    assert conf['matrix']['fault motor 1'][PAIR] == 1
     assert conf['matrix']['fault motor 1 bias']['none'] == 1
-    assert (conf['class']['correct'], conf['class']['scored']) == (2, 3)
-    assert (conf['where']['correct'], conf['where']['scored']) == (2, 3)
-    assert (conf['pair']['correct'], conf['pair']['scored']) == (1, 1)
+    assert (conf['class']['correct'], conf['class']['scored']) == (1, 2)
+    assert (conf['where']['correct'], conf['where']['scored']) == (1, 2)
+    assert (conf['pair']['correct'], conf['pair']['scored']) == (2, 2)
+    assert (conf['hint']['correct'], conf['hint']['scored']) == (1, 2)  # the contact follows
     assert conf['not_isolated'] == {'distinguishable': 0, 'pair': 1}
 
 

@@ -155,12 +155,22 @@ def test_event_never_detected_and_switch_before_start_is_false_alarm():
     assert out['flag3_before_first_event'] is True
 
 
-def test_second_alarm_of_a_detected_permanent_fault_is_a_false_alarm():
+def test_second_alarm_of_a_detected_permanent_fault_is_a_redetection():
+    # the fault goes on: the flag fell back and rose again for it, not for nothing
+    # (the campaigns count false alarms per hour of the time outside the events' windows)
     s = flag_series(30.0, [(1.0, 2), (6.0, 3), (8.0, 2), (12.0, 3)])
     out = summarize(s, [fault(5.0)], DT)
     assert out['events'][0]['detection_time'] == pytest.approx(6.0)
     assert out['events'][0]['flag3_duration'] == pytest.approx(2.0)
-    assert out['false_alarms']['times'] == [pytest.approx(12.0)]
+    assert out['false_alarms']['count'] == 0
+    assert out['redetections']['times'] == [pytest.approx(12.0)]
+
+
+def test_an_alarm_after_the_attribution_window_is_a_false_alarm():
+    s = flag_series(30.0, [(1.0, 2), (6.0, 3), (8.0, 2), (10.0, 3), (11.0, 2), (20.0, 3)])
+    out = summarize(s, [fault(5.0, end=7.0)], DT, attribution_window=5.0)
+    assert out['redetections']['times'] == [pytest.approx(10.0)]  # 3 s after the end: within
+    assert out['false_alarms']['times'] == [pytest.approx(20.0)]
 
 
 def test_no_events_flag3_anywhere_counts():

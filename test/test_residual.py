@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from flexarm_ros.core.isolation import (
-    isolation_series, Isolator, MIN_FIT, MIN_SLOPE, RATIO, RESULT_FIELDS)
+    describe, isolation_series, Isolator, MIN_FIT, MIN_SLOPE, RATIO, RESULT_FIELDS)
 from flexarm_ros.core.model import rigid_point_jacobian
 from flexarm_ros.core.params import model_params, params_scalar
 from flexarm_ros.core.residual import (
@@ -212,33 +212,45 @@ def _command():
     return np.c_[1.0 + 0.5 * np.sin(2 * np.pi * 3 * T), 0.4 * np.cos(2 * np.pi * 2 * T)]
 
 
-def test_joint_1_constant_torque_is_the_indistinguishable_pair():
+def test_joint_1_constant_torque_is_joint_1_not_following_the_command():
     d = np.tile([0.3, 0.0], (N, 1))
     row = _single(d, _command())
     assert row['class'] == 3 and row['motor'] == 1 and row['link'] == 1
+    assert row['follows'] == 0.0 and math.isnan(row['efficiency'])
     assert row['torque_1'] == pytest.approx(0.3, abs=1e-12)
     assert row['force_x'] == pytest.approx(0.3 / P.l1, abs=1e-12)
 
 
-def test_joint_1_torque_following_the_command_is_a_loss_of_motor_1():
+def test_joint_1_torque_following_the_command_hints_a_loss_of_motor_1():
     u = _command()
     d = np.c_[-0.9 * u[:, 0], np.zeros(N)]
     row = _single(d, u)
-    assert row['class'] == 1 and row['motor'] == 1
+    # one direction with a link-1 contact: the class is joint 1, the time course the hint
+    assert row['class'] == 3 and row['motor'] == 1 and row['follows'] == 1.0
     assert row['efficiency'] == pytest.approx(0.1, abs=1e-9)
+    assert 'efficiency 0.10' in describe(row)
 
 
-def test_stuck_motor_1_is_a_fault_without_efficiency():
+def test_stuck_motor_1_follows_the_command_without_efficiency():
     u = _command()
     d = np.c_[u[START, 0] - u[:, 0], np.zeros(N)]
     row = _single(d, u)
-    assert row['class'] == 1 and row['motor'] == 1 and math.isnan(row['efficiency'])
+    assert row['class'] == 3 and row['follows'] == 1.0 and math.isnan(row['efficiency'])
+    assert 'stuck' in describe(row)
+
+
+def test_joint_2_torque_following_the_command_is_a_loss_of_motor_2():
+    u = _command()
+    d = np.c_[np.zeros(N), -0.5 * u[:, 1]]
+    row = _single(d, u)
+    assert row['class'] == 1 and row['motor'] == 2 and row['follows'] == 1.0
+    assert row['efficiency'] == pytest.approx(0.5, abs=1e-9)
 
 
 def test_joint_2_constant_torque_is_motor_2():
     d = np.tile([0.0, -0.2], (N, 1))
     row = _single(d, _command())
-    assert row['class'] == 1 and row['motor'] == 2
+    assert row['class'] == 1 and row['motor'] == 2 and row['follows'] == 0.0
     assert row['torque_2'] == pytest.approx(-0.2, abs=1e-12)
 
 

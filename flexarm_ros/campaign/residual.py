@@ -10,13 +10,21 @@ at the scenario's monitor settings) gives the statistic ``s``; a grid setting
 
 The isolation is scored against the run's event:
 
-* truth ``fault motor i``, ``collision link j``; a motor-1 bias and a
-  contact on link 1 are the **indistinguishable** pair (both a torque on
-  joint 1 that does not follow the command, :mod:`~flexarm_ros.core.isolation`),
-  counted apart: right when the decision is the pair or the exact cause;
+* truth ``fault motor i``, ``collision link j``; a fault of motor 1 and a
+  contact on link 1 are one direction, a torque on joint 1 (the class
+  :data:`PAIR`, :mod:`~flexarm_ros.core.isolation`): counted apart, right
+  (``where_ok``) when the decision is that class, with the time-course hint
+  scored (``hint_ok``: a loss, dead or stuck motor follows the command, a
+  bias or a contact does not);
+* a contact on link 2 whose true joint torques over the decision's window
+  have the smaller below :data:`DEGENERATE` of the larger (its line of action
+  through a joint) is a single-joint torque like a motor's: **degenerate**,
+  counted apart too;
 * the decision is the first one whose window starts in ``[start - 0.05 s,
   end + attribution window]``; ``class_ok`` (fault against collision) and
-  ``where_ok`` (which motor, which link) are scored on the others.
+  ``where_ok`` (which motor, which link) are scored on the others, and the
+  true mean torques over the samples the decision summed are kept beside the
+  estimated ones.
 """
 
 import math
@@ -24,15 +32,18 @@ import math
 import numpy as np
 
 from flexarm_ros.core.isolation import (isolation_series, MIN_FIT, MIN_SLOPE, RATIO,
-                                        RESULT_FIELDS)
+                                        RESULT_FIELDS, SKIP)
 from flexarm_ros.core.metrics import summarize
 from flexarm_ros.core.params import params_scalar
 from flexarm_ros.core.residual import residual_detection, residual_flag_series
 
 __all__ = ['PAIR', 'decision_label', 'residual_figures', 'truth_label']
 
-#: Label of the indistinguishable pair (decision and truth).
-PAIR = 'motor 1 bias or link 1'
+#: Label of the joint-1 class: a motor-1 fault or a link-1 contact (one direction).
+PAIR = 'joint 1 (motor 1 or link 1)'
+#: A link-2 contact is degenerate when its smaller joint torque is below this share of
+#: the larger (its line of action through a joint, within 10 %).
+DEGENERATE = 0.1
 #: How early a decision's window may start before the event [s] (one dwell of noise).
 _EARLY = 0.05
 
@@ -47,9 +58,8 @@ def truth_label(facts):
 
 
 def _indistinguishable(facts):
-    return (facts['kind'] == 'actuator_fault' and facts['motor'] == 1
-            and facts['mode'] == 'bias') or (facts['kind'] == 'collision'
-                                             and facts['link'] == 1)
+    return (facts['kind'] == 'actuator_fault' and facts['motor'] == 1) or (
+        facts['kind'] == 'collision' and facts['link'] == 1)
 
 
 def decision_label(row):
@@ -64,22 +74,46 @@ def decision_label(row):
     return PAIR
 
 
-def _scored(facts, decision):
+def _true_torques(t, true_d, decision, window):
+    """Return the mean true disturbance (2,) over the samples the decision summed."""
+    if decision is None:
+        return None
+    lo = decision['window_start'] + SKIP * window - 1e-9
+    mask = (t >= lo) & (t <= decision['time'] + 1e-9)
+    return true_d[mask].mean(0) if mask.any() else None
+
+
+def _scored(facts, decision, true=None):
     truth = truth_label(facts)
     label = decision_label(decision)
     pair = _indistinguishable(facts)
-    out = {'truth': truth, 'decision': label, 'indistinguishable': pair,
+    out = {'truth': truth, 'decision': label, 'indistinguishable': pair, 'degenerate': False,
            'class_ok': math.nan, 'where_ok': math.nan, 'isolation_delay': math.nan,
-           'torque_1_est': math.nan, 'torque_2_est': math.nan}
+           'torque_1_est': math.nan, 'torque_2_est': math.nan,
+           'torque_1_true': math.nan, 'torque_2_true': math.nan}
     if truth == 'none' or decision is None:
         return out
     out['isolation_delay'] = decision['time'] - facts['event_start']
     out['torque_1_est'] = decision['torque_1']
     out['torque_2_est'] = decision['torque_2']
+    if true is not None:
+        out['torque_1_true'], out['torque_2_true'] = float(true[0]), float(true[1])
+        if truth == 'collision link 2':
+            # a contact on link 2 whose line of action passes (nearly) through a joint
+            # gives that joint's torque only: a single-joint torque, as a motor's
+            a, b = sorted(abs(float(v)) for v in true)
+            out['degenerate'] = bool(b > 0 and a < DEGENERATE * b)
+    if out['degenerate']:
+        ok = label != 'none'  # any single-joint or link-2 decision is consistent
+        out['class_ok'] = out['where_ok'] = math.nan
+        out['degenerate_ok'] = float(ok)
+        return out
     if pair:
-        ok = label in (PAIR, truth)
-        out['class_ok'] = float(ok)
-        out['where_ok'] = float(ok)
+        out['where_ok'] = float(label == PAIR)  # the joint; the class is not identifiable
+        if label == PAIR:
+            # the time-course hint: a loss, dead or stuck motor follows the command
+            expected = facts['kind'] == 'actuator_fault' and facts['mode'] != 'bias'
+            out['hint_ok'] = float((decision.get('follows') == 1.0) == expected)
     else:
         out['class_ok'] = float(label.split()[0] == truth.split()[0])
         out['where_ok'] = float(label == truth)
@@ -126,6 +160,7 @@ def residual_figures(series, scenario, sim, facts, scales, dwells, attribution_w
     y = np.ascontiguousarray(series['y'], dtype=float)
     u = np.ascontiguousarray(series['u'], dtype=float)
     thresholds = np.asarray(mon.residual_threshold, dtype=float)
+    true_d = np.asarray(series['u_motor']) + np.asarray(series['u_ext']) - u
     events = [ev.to_dict() for ev in scenario.events]
     duration = scenario.duration
     rows = []
@@ -140,8 +175,9 @@ def residual_figures(series, scenario, sim, facts, scales, dwells, attribution_w
             iso = isolation_series(t, flag, stat / scale, d, u, y, mon.residual_window,
                                    thresholds * scale, RATIO, MIN_SLOPE, MIN_FIT, p)
             decision = _first_decision(iso, facts, attribution_window)
+            true = _true_torques(t, true_d, decision, mon.residual_window)
             rows.append(dict(facts, detector='residual', threshold=float(scale),
-                             dwell=float(dwell), **figures, **_scored(facts, decision)))
+                             dwell=float(dwell), **figures, **_scored(facts, decision, true)))
             if scale == 1.0 and dwell == mon.residual_dwell:
                 excess = np.abs(d) - (det['residual_bound'] - thresholds)
                 floor = _floor(t, d, excess, stat, flag, facts, attribution_window)

@@ -26,11 +26,11 @@ from flexarm_ros.core.params import load_config
 __all__ = ['DECISIONS', 'TRUTHS', 'confusion', 'default_setting', 'residual_section',
            'residual_setting']
 
-#: Rows of the confusion matrix (motor-1 faults split: the bias is one of the pair).
+#: Rows of the confusion matrix (motor-1 faults split: a bias does not follow the command).
 TRUTHS = ('fault motor 1', 'fault motor 1 bias', 'fault motor 2', 'collision link 1',
           'collision link 2')
 #: Columns: the decisions, and none (detected but not isolated, or not detected).
-DECISIONS = ('fault motor 1', 'fault motor 2', 'collision link 2', PAIR, 'none')
+DECISIONS = (PAIR, 'fault motor 2', 'collision link 2', 'none')
 
 
 def residual_setting(runs, points):
@@ -63,16 +63,19 @@ def confusion(grid, setting):
         ``matrix`` {truth: {decision: count}}, ``class`` and ``where``
         (correct, scored, rate, 95 % interval) over the distinguishable
         events that were isolated, ``pair`` the same for the
-        indistinguishable pair, ``not_isolated`` counts, and the isolation
-        delays per truth.
+        indistinguishable pair, ``degenerate`` for the contacts on link 2
+        through a joint, ``not_isolated`` counts, the isolation delays per
+        truth and the relative size error of the estimated torques.
 
     """
     rows = [g for g in detector_rows(grid, 'residual')
             if (g['threshold'], g['dwell']) == setting and _eligible(g)]
     matrix = {t: dict.fromkeys(DECISIONS, 0) for t in TRUTHS}
     delays = {t: [] for t in TRUTHS}
-    scored = {'class': [0, 0], 'where': [0, 0], 'pair': [0, 0]}
+    scored = {'class': [0, 0], 'where': [0, 0], 'pair': [0, 0], 'degenerate': [0, 0],
+              'hint': [0, 0]}
     not_isolated = {'distinguishable': 0, 'pair': 0}
+    size_errors = []
     for g in rows:
         truth = _truth_row(g)
         matrix[truth][g['decision']] += 1
@@ -81,9 +84,20 @@ def confusion(grid, setting):
             not_isolated['pair' if pair else 'distinguishable'] += 1
             continue
         delays[truth].append(g['isolation_delay'])
-        if pair:
+        est = np.array([g['torque_1_est'], g['torque_2_est']], dtype=float)
+        true = np.array([g.get('torque_1_true', math.nan), g.get('torque_2_true', math.nan)],
+                        dtype=float)
+        if np.all(np.isfinite(true)) and np.linalg.norm(true) > 0:
+            size_errors.append(float(np.linalg.norm(est - true) / np.linalg.norm(true)))
+        if g.get('degenerate'):
+            scored['degenerate'][0] += int(g.get('degenerate_ok') == 1.0)
+            scored['degenerate'][1] += 1
+        elif pair:
             scored['pair'][0] += int(g['where_ok'] == 1.0)
             scored['pair'][1] += 1
+            if g.get('hint_ok') is not None and not math.isnan(g['hint_ok']):
+                scored['hint'][0] += int(g['hint_ok'] == 1.0)
+                scored['hint'][1] += 1
         else:
             scored['class'][0] += int(g['class_ok'] == 1.0)
             scored['class'][1] += 1
@@ -94,7 +108,10 @@ def confusion(grid, setting):
         acc[key] = {'correct': k, 'scored': n, 'rate': k / n if n else math.nan,
                     'ci': wilson(k, n)}
     return {'matrix': matrix, **acc, 'not_isolated': not_isolated,
-            'isolation_delays': dict(delays)}
+            'isolation_delays': dict(delays),
+            'size_error_median': float(np.median(size_errors)) if size_errors else math.nan,
+            'size_error_p90': (float(np.percentile(size_errors, 90)) if size_errors
+                               else math.nan)}
 
 
 def _floor_lines(runs):
@@ -151,11 +168,16 @@ def _confusion_lines(conf):
     lines.append('')
     for key, what in (('class', 'class (fault or collision), distinguishable events'),
                       ('where', 'motor or link, distinguishable events'),
-                      ('pair', f'the indistinguishable pair ({PAIR}): the pair or the '
-                               'exact cause')):
+                      ('pair', f'motor-1 faults and link-1 contacts: decided {PAIR}'),
+                      ('hint', 'their time-course hint (a loss, dead or stuck motor '
+                               'follows the command, a bias or a contact does not)'),
+                      ('degenerate', 'contacts on link 2 through a joint (single-joint '
+                                     'torque, counted apart): isolated at all')):
         a = conf[key]
         lines.append(f"- {what}: {a['correct']} / {a['scored']} = {_fmt(a['rate'])} "
                      f"(95 % CI {_fmt(a['ci'][0])}-{_fmt(a['ci'][1])})")
+    lines.append(f"- size: median |d_hat - d| / |d| over the decision's samples "
+                 f"{_fmt(conf['size_error_median'])} (p90 {_fmt(conf['size_error_p90'])})")
     ni = conf['not_isolated']
     lines.append(f"- detected or not, but not isolated: {ni['distinguishable']} "
                  f"distinguishable, {ni['pair']} of the pair")

@@ -15,29 +15,37 @@ contact on link 1           ``s l1 n(th_1) . F``                       joint 1 o
 contact on link 2           ``J_P(th_c)^T F`` (paper's mapping)        both joints
 ==========================  =========================================  ==============
 
-So a contact on link 1 enters exactly as a torque on joint 1: it is told
-from a motor-1 fault only by its time course (a loss or a stuck motor
-follows the command ``u_1``; a contact, like a bias, does not), and a motor-1
-bias and a contact on link 1 are **physically indistinguishable** from the
-measurements (both a near-constant torque on joint 1, the contact's drifting
-only with ``th_1``). A contact on link 2 gives both joints a torque, unless
-its line of action passes through joint 1.
+So a contact on link 1 enters exactly as a torque on joint 1, as any fault
+of motor 1 does: by direction they are one class, **joint 1 (motor 1 or
+link 1)**. Their time courses differ (a loss or a stuck motor follows the
+command ``u_1``; a contact, like a bias, does not), but in the closed loop
+the controller answers a contact by moving ``u_1`` against it, so over a
+short window a contact can follow the command too: the time course is
+reported as a hint (``follows``, with the efficiency it implies), not as the
+class. A motor-1 bias and a contact on link 1 are the same near-constant
+torque on joint 1 (the contact's drifts only with ``th_1``). A contact on
+link 2 gives both joints a torque, unless its line of action passes through
+a joint.
 
 The decision, over the window from the start of the exceedance that raised
-the flag (``s > 1``) to ``window`` seconds later (or to the switch, if later):
+the flag (``s > 1``) to ``window`` seconds later (or to the switch, if later),
+its first :data:`SKIP` share left out (the filter's rise after the onset,
+when ``d_hat`` has not settled in its direction):
 
-1. direction: ``rms_i = sqrt(mean d_i^2) / threshold_i``; joint 1 only if
+1. direction: ``rms_i = sqrt(mean d_i^2)`` [N m] (the torques themselves: a
+   single motor's fault or a link-1 contact leaves only what the filter
+   leaks on the other joint); joint 1 only if
    ``rms_2 < ratio rms_1``, joint 2 only if ``rms_1 < ratio rms_2``, else both
    (a contact on link 2);
-2. for one joint ``i``, whether ``d_i`` *follows the command*: a loss
-   ``d_i = a u_i`` (fit through the origin, ``a`` in ``[-1.15, -min_slope]``,
-   explaining at least ``min_fit`` of the energy of ``d_i``: efficiency
-   ``max(1 + a, 0)``, 0 for a motor giving nothing) or a stuck motor
-   ``d_i = c - u_i`` (slope within 0.4 of -1, explaining ``min_fit`` of the
-   variance; when both fit, the one with the smaller residual: a 90 % loss,
-   ``d = -0.9 u``, fits both): then a fault of motor i; else a torque that does not follow
-   it: motor 2 for joint 2, and for joint 1 the indistinguishable pair
-   (motor-1 bias or contact on link 1);
+2. for one joint ``i``, whether ``d_i`` *follows the command* (``follows``):
+   a loss ``d_i = a u_i`` (fit through the origin, ``a`` in
+   ``[-1.15, -min_slope]``, explaining at least ``min_fit`` of the energy of
+   ``d_i``: efficiency ``max(1 + a, 0)``, 0 for a motor giving nothing) or a
+   stuck motor ``d_i = c - u_i`` (slope within 0.4 of -1); both need ``d_i``
+   to vary with ``u_i`` (correlation explaining ``min_fit`` of the variance;
+   when both fit, the smaller residual wins). The class: a fault of motor 2
+   for joint 2 alone (a bias if it does not follow), joint 1 (motor 1 or link
+   1) for joint 1 alone, a contact on link 2 for both;
 3. size: the mean ``d_i`` [N m] (and the efficiency of a loss);
    for a contact on link 2 the force at the tip ``O2e`` equivalent to the
    mean ``d`` (``F = J_O2e(th_c)^-T d``: with the paper's mapping the point of
@@ -57,17 +65,20 @@ from ._jit import njit
 from .model import rigid_point_jacobian
 
 __all__ = ['CLASSES', 'ISO_SIZE', 'Isolator', 'MIN_FIT', 'MIN_SLOPE', 'RATIO', 'RESULT_FIELDS',
+           'SKIP',
            'describe', 'isolation_init', 'isolation_series', 'isolation_update']
 
 #: Decision codes: 0 none yet, then the classes.
-CLASSES = {0: 'none', 1: 'actuator fault', 2: 'collision', 3: 'motor 1 bias or link 1 contact'}
+CLASSES = {0: 'none', 1: 'actuator fault', 2: 'collision', 3: 'joint 1: motor 1 or link 1'}
+#: Share of the window left out at its start (the filter's rise after the onset).
+SKIP = 0.4
 #: Default decision constants: direction ratio, least loss slope, least explained share.
 RATIO = 0.3
 MIN_SLOPE = 0.1
 MIN_FIT = 0.6
 #: Fields of a result row.
 RESULT_FIELDS = ('decided', 'class', 'motor', 'link', 'torque_1', 'torque_2', 'efficiency',
-                 'force_x', 'force_y', 'time', 'window_start')
+                 'force_x', 'force_y', 'time', 'window_start', 'follows')
 _N_RES = len(RESULT_FIELDS)
 # sums: n, then per joint (u, d, uu, ud, dd), the measured angles (2)
 _SUMS = 1 + 10 + 2
@@ -103,7 +114,9 @@ def _follows(state, j, min_slope, min_fit):
     the fit of ``d`` on ``u`` of slope within 0.4 of -1 explaining ``min_fit``
     of its variance), the one whose model ``d = a u`` or ``d = c - u`` leaves
     the smaller residual when both qualify, else NaN (a torque that does not
-    follow the command).
+    follow the command). Both need ``d`` to vary with ``u`` (their correlation
+    explaining ``min_fit`` of the variance of ``d``): under a steady command a
+    loss and a constant torque are alike.
     """
     n = state[1]
     su = state[2 + 5 * j]
@@ -115,11 +128,13 @@ def _follows(state, j, min_slope, min_fit):
     var_d = sdd / n - (sd / n) ** 2
     cov = sud / n - (su / n) * (sd / n)
     stuck = np.inf  # the residual energy of d = c - u, if that fit qualifies
-    if var_u > 1e-10 and var_d > 1e-14:
+    # d must vary with u: a constant command cannot tell a fault from a constant torque
+    varies = var_u > 1e-10 and var_d > 1e-14 and cov * cov / (var_u * var_d) >= min_fit
+    if varies:
         slope = cov / var_u
-        if abs(slope + 1.0) <= 0.4 and cov * cov / (var_u * var_d) >= min_fit:
+        if abs(slope + 1.0) <= 0.4:
             stuck = max(sdd + 2.0 * sud + suu - (sd + su) ** 2 / n, 0.0)
-    if suu > 1e-14 and sdd > 1e-18:
+    if varies and suu > 1e-14 and sdd > 1e-18:
         a = sud / suu
         loss = sdd - a * sud  # the residual energy of d = a u
         # a loss of 90 % (d = -0.9 u) fits both through the origin: the better fit wins
@@ -136,7 +151,7 @@ def _decide(state, t, thresholds, ratio, min_slope, min_fit, p, res):
     mean_d = np.empty(2)
     for i in range(2):
         mean_d[i] = state[3 + 5 * i] / n
-        rms[i] = math.sqrt(max(state[6 + 5 * i] / n, 0.0)) / thresholds[i]
+        rms[i] = math.sqrt(max(state[6 + 5 * i] / n, 0.0))
     for i in range(_N_RES):
         res[i] = np.nan
     res[0] = 1.0
@@ -149,11 +164,9 @@ def _decide(state, t, thresholds, ratio, min_slope, min_fit, p, res):
     if rms[1] < ratio * rms[0] or rms[0] < ratio * rms[1]:
         j = 0 if rms[1] < ratio * rms[0] else 1
         eff = _follows(state, j, min_slope, min_fit)
-        if not np.isnan(eff):
-            res[1] = 1.0
-            res[2] = j + 1.0
-            res[6] = eff if eff >= 0.0 else np.nan
-        elif j == 1:
+        res[11] = 0.0 if np.isnan(eff) else 1.0
+        res[6] = eff if eff >= 0.0 else np.nan
+        if j == 1:
             res[1] = 1.0
             res[2] = 2.0
         else:
@@ -165,6 +178,7 @@ def _decide(state, t, thresholds, ratio, min_slope, min_fit, p, res):
     else:
         res[1] = 2.0
         res[3] = 2.0
+        res[11] = 0.0
         thc = np.empty(2)
         thc[0] = state[12] / n
         thc[1] = state[13] / n
@@ -207,6 +221,8 @@ def isolation_update(state, flag, stat, d, u, y, t, window, thresholds, ratio, m
         return False
     elif np.isnan(state[0]):
         state[0] = t
+    if t - state[0] < SKIP * window - 1e-9:
+        return False  # the filter's rise: not summed
     state[1] += 1.0
     for i in range(2):
         state[2 + 5 * i] += u[i]
@@ -307,5 +323,10 @@ def describe(result):
     if cls == 2:
         return (f'collision on link {int(result["link"])}: force at the tip equivalent '
                 f'({result["force_x"]:+.2f}, {result["force_y"]:+.2f}) N')
-    return (f'motor 1 bias or link 1 contact (indistinguishable): torque on joint 1 '
-            f'{result["torque_1"]:+.3f} N m')
+    text = (f'torque on joint 1 (motor 1 or link 1, one direction): '
+            f'{result["torque_1"]:+.3f} N m; ')
+    if result.get('follows') == 1.0:
+        eff = result['efficiency']
+        return text + 'it follows the command: likely a motor-1 fault' + (
+            f', efficiency {eff:.2f}' if math.isfinite(eff) else ', stuck')
+    return text + 'it does not follow the command: a motor-1 bias or a link-1 contact'

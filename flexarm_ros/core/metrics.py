@@ -13,8 +13,10 @@ the 2 -> 3 switches that no event explains (false alarms).
 
 Attribution rule: a 2 -> 3 switch at ``ts`` detects the latest event that
 started at or before ``ts``, is not yet detected and ended at most
-``attribution_window`` seconds before ``ts``; a switch no event claims is a
-false alarm.
+``attribution_window`` seconds before ``ts``; a later switch inside the window
+of an event already detected (from its start to ``attribution_window`` after
+its end: the flag fell back while the event went on, then rose again) is a
+*re-detection*, counted apart; a switch no event explains is a false alarm.
 
 Events may be given as the scenario's dataclasses
 (:class:`~flexarm_ros.core.scenario.ActuatorFault`,
@@ -245,7 +247,8 @@ def summarize(series, events, dt, scenario_name='', settings=None,
 
     convergence = next((s['t'] for s in switches if s['from'] == 1 and s['to'] == 2), None)
 
-    detections, false_alarms = _attribute(switches, records, attribution_window)
+    detections, false_alarms, redetections = _attribute(
+        switches, records, attribution_window)
 
     first_start = records[0]['start'] if records else math.inf
     before = t < first_start
@@ -275,6 +278,7 @@ def summarize(series, events, dt, scenario_name='', settings=None,
         'flag_switches': switches,
         'convergence_time': convergence,
         'false_alarms': {'count': len(false_alarms), 'times': false_alarms},
+        'redetections': {'count': len(redetections), 'times': redetections},
         'flag3_before_first_event': flag3_before,
         'events': out_events,
         'attribution_window': float(attribution_window),
@@ -295,11 +299,14 @@ def _attribute(switches, records, attribution_window):
     detections : list
         Per record, ``(switch time, recovery time or None)`` or None.
     false_alarms : list of float
-        The times of the switches no event claims.
+        The times of the switches no event explains.
+    redetections : list of float
+        The times of the switches inside the window of an event already detected.
 
     """
     detections = [None] * len(records)
     false_alarms = []
+    redetections = []
     for i, sw in enumerate(switches):
         if not (sw['from'] == 2 and sw['to'] == 3):
             continue
@@ -310,19 +317,22 @@ def _attribute(switches, records, attribution_window):
                     and ts <= rec['end'] + attribution_window:
                 owner = j  # records are sorted by start: the last match is the latest
         if owner is None:
-            false_alarms.append(ts)
+            inside = any(rec['start'] <= ts <= rec['end'] + attribution_window
+                         for rec in records)
+            (redetections if inside else false_alarms).append(ts)
             continue
         recovery = next((s['t'] for s in switches[i + 1:] if s['from'] == 3 and s['to'] == 2),
                         None)
         detections[owner] = (ts, recovery)
-    return detections, false_alarms
+    return detections, false_alarms, redetections
 
 
 def _residual_summary(series, t, records, attribution_window):
     """Summarize the residual detector: switches, detections and isolation decisions."""
     flag = np.asarray(series['residual_flag']).reshape(-1)
     switches = flag_switches(t, flag)
-    detections, false_alarms = _attribute(switches, records, attribution_window)
+    detections, false_alarms, redetections = _attribute(
+        switches, records, attribution_window)
     events = []
     for rec, det in zip(records, detections):
         events.append({'kind': rec['kind'], 'start': rec['start'], 'detected': det is not None,
@@ -340,6 +350,7 @@ def _residual_summary(series, t, records, attribution_window):
             'convergence_time': next((s['t'] for s in switches
                                       if s['from'] == 1 and s['to'] == 2), None),
             'false_alarms': {'count': len(false_alarms), 'times': false_alarms},
+            'redetections': {'count': len(redetections), 'times': redetections},
             'events': events, 'isolation': decisions}
 
 

@@ -405,7 +405,7 @@ def residual_detection(t, y, u, dt, p, monitor, sensors):
     dict
         ``disturbance`` (n, 2) [N m], ``residual_stat`` (n,), ``residual_bound``
         (n, 2) [N m], ``residual_flag`` (n,) int8 (NaN and 0 after a failed
-        step), and ``isolation`` (m, 11)
+        step), and ``isolation`` (m, 12)
         rows of :data:`~flexarm_ros.core.isolation.RESULT_FIELDS`.
 
     """

@@ -359,7 +359,7 @@ class Simulation:
         Run the whole loop; returns a dict of arrays keyed as :data:`SERIES`.
 
         With the residual detector, also :data:`RESIDUAL_SERIES` and
-        ``isolation`` (m, 11): its decisions (:meth:`residual_series`).
+        ``isolation`` (m, 12): its decisions (:meth:`residual_series`).
 
         Parameters
         ----------
