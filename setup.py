@@ -46,6 +46,8 @@ extras_require = {
     'ros': ROS_WHEELS,
     'test': [
         'pytest>=7',
+        # the suite on two worker processes (.ci/run: pytest -n 2)
+        'pytest-xdist>=3',
         # the plugin set of ament_flake8 (Jazzy)
         'flake8>=6',
         'flake8-builtins',

@@ -1,14 +1,111 @@
-"""Pytest configuration shared by the flexarm_ros tests."""
+"""
+Pytest configuration shared by the flexarm_ros tests.
+
+Under pytest-xdist (``-n 2``, as ``.ci/run`` runs the suite) each worker gets
+a DDS domain of its own, next to the session's (:func:`worker_domain`): the
+graphs of two test files running at once then cannot see each other's nodes,
+whatever their namespaces. The session starts
+``python -m flexarm_ros.core.warmup`` once, in the background, before any
+test runs; the first test of each worker that calls into the numeric core
+waits for it (``numba_kernels``), so that the kernels are compiled once, in
+parallel, and the node processes the tests start load them from the same
+``NUMBA_CACHE_DIR`` instead of compiling.
+"""
+
+import fcntl
+import os
+import subprocess
+import sys
+import tempfile
 
 import pytest
 
+#: Environment variable naming the file the warm-up holds locked while it compiles.
+WARMUP_LOCK = 'FLEXARM_TEST_WARMUP_LOCK'
+
+
+def worker_domain(environ):
+    """
+    Give an xdist worker ``gwN`` the domain N after the session's; return it (None: no worker).
+
+    The session's domain is ``ROS_DOMAIN_ID`` or, as ``ros_helpers.isolate_dds``
+    picks it, ``1 + pid % 101``; the result stays within 1..101.
+    """
+    worker = environ.get('PYTEST_XDIST_WORKER', '')
+    if not worker.startswith('gw'):
+        return None
+    base = int(environ.get('ROS_DOMAIN_ID') or 1 + os.getppid() % 101)
+    domain = 1 + (base - 1 + int(worker[2:])) % 101
+    environ['ROS_DOMAIN_ID'] = str(domain)
+    return domain
+
 
 def pytest_configure(config):
-    """Register the markers used by the test suite."""
+    """Register the markers; start the warm-up once per session (in xdist's controller)."""
     config.addinivalue_line(
         'markers', 'linter: style checks (flake8, pep257), as ament_flake8/ament_pep257 do')
     config.addinivalue_line(
         'markers', 'slow: tests that take seconds or more; run by default')
+    if worker_domain(os.environ) is not None or WARMUP_LOCK in os.environ:
+        return
+    fd, path = tempfile.mkstemp(prefix='flexarm-warmup-', suffix='.lock')
+    fcntl.flock(fd, fcntl.LOCK_EX)
+    # the warm-up inherits the locked file: the lock goes with its end (or its death)
+    proc = subprocess.Popen([sys.executable, '-m', 'flexarm_ros.core.warmup'],
+                            pass_fds=[fd], stdout=subprocess.DEVNULL)
+    os.close(fd)
+    config.flexarm_warmup = (path, proc)
+    os.environ[WARMUP_LOCK] = path
+
+
+def pytest_unconfigure(config):
+    """Wait for the warm-up (it ends on its own) and remove its lock file."""
+    path, proc = getattr(config, 'flexarm_warmup', (None, None))
+    if proc is not None:
+        proc.wait()
+        os.unlink(path)
+
+
+@pytest.fixture(scope='session')
+def numba_kernels():
+    """Wait until the session's warm-up has compiled the kernels; return its exit status."""
+    path = os.environ.get(WARMUP_LOCK)
+    if not path or not os.path.exists(path):
+        return None
+    with open(path, 'rb') as stream:
+        fcntl.flock(stream, fcntl.LOCK_SH)
+        fcntl.flock(stream, fcntl.LOCK_UN)
+    return 0
+
+
+@pytest.fixture(scope='module', autouse=True)
+def compiled_kernels(request):
+    """
+    Wait for the warm-up before a module's first test, unless all its tests are style checks.
+
+    Module-scoped and autouse, it comes before the module's other fixtures,
+    some of which run the simulator.
+    """
+    items = [item for item in request.session.items if item.module is request.module]
+    if not all(item.get_closest_marker('linter') for item in items):
+        request.getfixturevalue('numba_kernels')
+
+
+def plain(value):
+    """Return ``value`` with numpy scalars as Python numbers, in lists, tuples and dicts too."""
+    if isinstance(value, (list, tuple)):
+        return type(value)(plain(v) for v in value)
+    if isinstance(value, dict):
+        return {plain(k): plain(v) for k, v in value.items()}
+    return value.item() if hasattr(value, 'item') and hasattr(value, 'dtype') else value
+
+
+@pytest.fixture
+def record_property(record_property):
+    """Pytest's ``record_property`` with plain values, which xdist can send to its controller."""
+    def record(name, value):
+        record_property(name, plain(value))
+    return record
 
 
 @pytest.fixture(scope='module')

@@ -7,11 +7,13 @@ the paper's scenarios; the collected series must equal
 ``Simulation.from_scenario(sc).run()`` (states to 1e-9) and the monitor must
 detect the events within the bounds of ``test_paper.py``. Killed node
 processes, a node that dies, bad input and Ctrl-C are checked through the
-API and through the command line. With ``record`` the run's bag holds every
-topic of the graph from step 0 on, its ``sim/state`` equal to the collected
-and the offline series. Command lines record into ``tmp_path`` or not at all
-(``--no-record``), never into the working directory. DDS is isolated: a domain
-of the test run's own, localhost discovery (``ros_helpers.isolate_dds``).
+API and through the command line. The ``FAULT`` run of each mode is run
+once, recorded, and shared by the tests of its series and of its recording
+(``fault_runs``): the run's bag holds every topic of the graph from step 0 on,
+its ``sim/state`` equal to the collected and the offline series. Command
+lines record into ``tmp_path`` or not at all (``--no-record``), never into the
+working directory. DDS is isolated: a domain of the test run's own, localhost
+discovery (``ros_helpers.isolate_dds``).
 """
 
 import datetime
@@ -50,8 +52,6 @@ FAULT = ['duration=2', 'events[0].start=1', 'monitor.dwell=0.2']
 # and 4.12 s offline, the flag back to 2 at 2.81 s in between (1 -> 2 -> 3 -> 2 -> 3).
 COLLISIONS = ['duration=5', 'monitor.dwell=0.2', 'events[0].start=1', 'events[0].end=1.5',
               'events[1].start=3.5', 'events[1].end=4.5']
-# a short actuator_fault run with its event (recording tests)
-SHORT_FAULT = ['duration=1.5', 'events[0].start=1']
 TOL = 1e-9
 #: Share of the samples of a best-effort stream (sim/state, estimated_state, the
 #: sensors) the collector or the recorder may lose on a loaded machine (2.3 %
@@ -76,6 +76,29 @@ def offline():
             sim = Simulation.from_scenario(sc)
             cache[key] = (sc, sim, sim.run())
         return cache[key]
+    return get
+
+
+@pytest.fixture(scope='module')
+def fault_runs(offline, tmp_path_factory):
+    """
+    Run the recorded ``FAULT`` graph once per mode, for the tests that share it.
+
+    ``get(mode)`` returns ``(result, log, path, namespace)``: the run's result,
+    its nodes' output (``processes``) and the path of its recording.
+    """
+    cache = {}
+
+    def get(mode):
+        if mode not in cache:
+            sc, _, _ = offline('actuator_fault', FAULT)
+            ns = 'rec_' + mode.replace('-', '_')
+            path = tmp_path_factory.mktemp(ns) / 'run.mcap'
+            out = io.StringIO()
+            result = run_graph(sc, RunOptions(mode=mode, namespace=ns, record=str(path),
+                                              output=out))
+            cache[mode] = (result, out.getvalue(), path, ns)
+        return cache[mode]
     return get
 
 
@@ -201,14 +224,12 @@ def test_unstamped_samples_are_filed_by_value():
 # The graph against the offline simulator.
 
 @pytest.mark.slow
-def test_separate_processes_match_the_offline_run(offline, record_property):
+def test_separate_processes_match_the_offline_run(offline, fault_runs, record_property):
     sc, sim, ref = offline('actuator_fault', FAULT)
-    out = io.StringIO()
-    result = run_graph(sc, RunOptions(mode='processes', output=out))
+    result, log, _, _ = fault_runs('processes')
     assert result.status == 'ok', result.error
     # the plant waited for ~/start, called once every node was connected; no subscriber
     # with an incompatible QoS (the former start gate) on the plant's topics
-    log = out.getvalue()
     assert '[flexarm-run] plant: started (lockstep, k = 0)' in log
     assert 'incompatible' not in log.lower(), [ln for ln in log.splitlines()
                                                if 'incompatible' in ln.lower()]
@@ -230,9 +251,9 @@ def test_separate_processes_match_the_offline_run(offline, record_property):
 
 
 @pytest.mark.slow
-def test_one_process_matches_the_offline_run(offline, record_property):
+def test_one_process_matches_the_offline_run(offline, fault_runs, record_property):
     sc, sim, ref = offline('actuator_fault', FAULT)
-    result = run_graph(sc, RunOptions(mode='in-process', namespace='inproc'))
+    result = fault_runs('in-process')[0]
     assert result.status == 'ok', result.error
     _check_series(result, ref)
     assert result.graph['step_timeouts'] == 0
@@ -266,11 +287,9 @@ def _stamped(bag, topic):
 
 @pytest.mark.slow
 @pytest.mark.parametrize('mode', ['processes', 'in-process'])
-def test_the_recording_holds_every_topic_and_the_series(offline, tmp_path, mode):
-    sc, sim, ref = offline('actuator_fault', SHORT_FAULT)
-    path = tmp_path / 'run.mcap'
-    ns = 'rec_' + mode.replace('-', '_')
-    result = run_graph(sc, RunOptions(mode=mode, namespace=ns, record=str(path)))
+def test_the_recording_holds_every_topic_and_the_series(offline, fault_runs, mode):
+    sc, sim, ref = offline('actuator_fault', FAULT)
+    result, _, path, ns = fault_runs(mode)
     assert result.status == 'ok', result.error
     recording = result.graph['recording']
     assert recording['complete'] and recording['error'] is None, recording

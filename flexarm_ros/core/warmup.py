@@ -1,0 +1,97 @@
+"""
+Compile the numba kernels of the nodes and the simulator ahead of their first use.
+
+The kernels are cached on disk (:mod:`flexarm_ros.core._jit`); the first
+process that needs one compiles it, which takes tens of seconds for the
+offline loop. ``python -m flexarm_ros.core.warmup`` fills the cache before a
+run, a test session or a container image is used, with the work split over
+processes: the observer's kernels in one, those of the plant, the controller
+and the monitor in another, and once both are in the cache the offline loops
+(:func:`~flexarm_ros.core.simulator.run_loop`,
+:func:`~flexarm_ros.core.analysis.analysis_loop`), whose callees are then
+loaded instead of compiled. Each group calls the kernels exactly as the
+nodes and :meth:`Simulation.run <flexarm_ros.core.simulator.Simulation.run>`
+do, so that the types compiled are theirs.
+"""
+
+import argparse
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+__all__ = ['GROUPS', 'compile_group', 'main']
+
+
+def _observer():
+    from flexarm_ros.core.observer import DriftObserver
+    from flexarm_ros.core.params import model_params
+    scratch = DriftObserver(model_params())
+    scratch.step(np.zeros(3), np.zeros(2), np.zeros(4), 1e-3)
+
+
+def _plant_controller_monitor():
+    from flexarm_ros.core.controller import pd_law, PDController
+    from flexarm_ros.core.monitor import Monitor
+    from flexarm_ros.core.params import model_params
+    from flexarm_ros.core.plant import Plant
+    plant = Plant(model_params(), np.zeros(8))
+    plant.measure()
+    plant.step(np.zeros(2))
+    ctrl = PDController()
+    pd_law(np.zeros(4), ctrl.reference(0.0), ctrl.kp, ctrl.kd)
+    Monitor().update(np.zeros(3), np.zeros(4), 0.0)
+
+
+def _offline_loops():
+    from flexarm_ros.core.analysis import AnalysisSettings, rerun
+    from flexarm_ros.core.scenario import apply_overrides, load_scenario
+    from flexarm_ros.core.simulator import Simulation
+    scenario = apply_overrides(load_scenario('nominal'), ['duration=0.01'])
+    series = Simulation.from_scenario(scenario).run()
+    rerun(series['y'], series['u'], series['ref'], scenario.dt,
+          AnalysisSettings.from_scenario(scenario))
+
+
+#: The groups, by name, in the order :func:`main` runs them: all but the
+#: last at once, then the last (whose callees the others compile).
+GROUPS = {
+    'observer': _observer,
+    'plant': _plant_controller_monitor,
+    'loops': _offline_loops,
+}
+
+
+def compile_group(name):
+    """Compile (or load from the cache) the kernels of group ``name``; return the seconds."""
+    start = time.perf_counter()
+    GROUPS[name]()
+    return time.perf_counter() - start
+
+
+def main(argv=None):
+    """Run the groups, each in a process of its own; return the exit status."""
+    parser = argparse.ArgumentParser(
+        prog='python -m flexarm_ros.core.warmup',
+        description='Compile the numba kernels of the nodes and the simulator into the cache.')
+    parser.add_argument('--group', choices=sorted(GROUPS),
+                        help='compile one group in this process (what the others run)')
+    args = parser.parse_args(argv)
+    if args.group:
+        print(f'warmup: {args.group} in {compile_group(args.group):.1f} s', flush=True)
+        return 0
+    *first, last = GROUPS
+    command = [sys.executable, '-m', 'flexarm_ros.core.warmup', '--group']
+    start = time.perf_counter()
+    procs = [subprocess.Popen(command + [name]) for name in first]
+    codes = [proc.wait() for proc in procs]
+    if any(codes):
+        return 1
+    code = subprocess.call(command + [last])
+    print(f'warmup: done in {time.perf_counter() - start:.1f} s', flush=True)
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())
