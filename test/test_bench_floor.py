@@ -30,7 +30,7 @@ def _children():
     return out
 
 
-def _check_common(result, steps, mode):
+def _check_common(result, steps, mode, before):
     assert result['chain'] == 'minimal'
     assert result['mode'] == mode
     assert result['steps'] == steps
@@ -46,13 +46,16 @@ def _check_common(result, steps, mode):
     for role in reports.values():
         (got,), (sent,) = role['received'].values(), role['published'].values()
         assert got == sent <= steps + result['timeouts']
-    assert _children() == []
+    # none of the bench's processes is left (``before``: what earlier tests of this
+    # process left, e.g. multiprocessing's resource tracker, under pytest-xdist)
+    assert set(_children()) - before == set()
 
 
 @pytest.mark.slow
 def test_minimal_lockstep():
+    before = set(_children())
     result = floor.run_floor('minimal', 'lockstep', steps=300, seconds=0.3)
-    _check_common(result, 300, 'lockstep')
+    _check_common(result, 300, 'lockstep', before)
     assert result['steps_measured'] == 300 - result['warmup_steps'] == 270
     assert result['work_iters'] == floor.WORK_ITERS and result['work_us_fastest'] > 0
     # lockstep: every command came (a retry after a timeout counts once)
@@ -63,8 +66,9 @@ def test_minimal_lockstep():
 @pytest.mark.slow
 def test_minimal_realtime():
     # with a busy core, so that the test also sees that process cleaned up
+    before = set(_children())
     result = floor.run_floor('minimal', 'realtime', seconds=1.0, warmup_s=0.2, busy=True)
-    _check_common(result, 1000, 'realtime')
+    _check_common(result, 1000, 'realtime', before)
     assert result['busy'] is True
     assert result['steps_measured'] == 800
     for key in ('late_pct', 'missing_pct', 'late_or_missing_pct'):

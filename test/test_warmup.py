@@ -1,0 +1,70 @@
+"""
+``python -m flexarm_ros.core.warmup``: each group compiles the kernels its callers use.
+
+A fresh interpreter runs the groups one after the other and counts the
+compiled signatures of the nodes' and the offline loops' kernels before and
+after each. The session's own warm-up (``conftest.py``) has filled the cache
+by then, so the groups load rather than compile: what is checked is which
+kernels each leaves ready, for the types those callers pass.
+"""
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+from flexarm_ros.core import warmup
+
+KERNELS = {
+    'observer': ['observer._observer_record_step'],
+    'plant': ['plant._plant_record_step', 'plant._sense_record', 'controller.pd_law',
+              'monitor.monitor_update'],
+    'loops': ['simulator.run_loop', 'analysis.analysis_loop'],
+}
+
+_CHILD = textwrap.dedent("""
+    import importlib
+    import json
+    import sys
+
+    from flexarm_ros.core import warmup
+
+    kernels = json.loads(sys.argv[1])
+
+    def count():
+        out = {}
+        for names in kernels.values():
+            for name in names:
+                module, attr = name.split('.')
+                kernel = getattr(importlib.import_module('flexarm_ros.core.' + module), attr)
+                out[name] = len(kernel.signatures)
+        return out
+
+    steps = [count()]
+    for group in warmup.GROUPS:
+        warmup.compile_group(group)
+        steps.append(count())
+    print(json.dumps(steps))
+""")
+
+
+def test_each_group_leaves_its_kernels_compiled():
+    assert list(warmup.GROUPS) == list(KERNELS)  # the last one runs after the others
+    proc = subprocess.run([sys.executable, '-c', _CHILD, json.dumps(KERNELS)],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    steps = json.loads(proc.stdout)
+    assert all(n == 0 for n in steps[0].values()), steps[0]
+    done = set()
+    for group, after in zip(KERNELS, steps[1:]):
+        done |= set(KERNELS[group])
+        assert all(after[name] >= 1 for name in done), (group, after)
+
+
+def test_one_group_from_the_command_line(capsys):
+    assert warmup.main(['--group', 'plant']) == 0
+    assert capsys.readouterr().out.startswith('warmup: plant in ')
+    with pytest.raises(SystemExit):
+        warmup.main(['--group', 'nope'])
