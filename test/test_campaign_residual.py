@@ -129,9 +129,9 @@ def test_a_link_2_contact_through_a_joint_is_degenerate():
     facts = _fact('collision', link=2)
     out = _scored(facts, _decision(1, motor=2), true=np.array([0.004, -0.3]))
     assert out['degenerate'] and out['degenerate_ok'] == 1.0 and math.isnan(out['where_ok'])
-    out = _scored(facts, _decision(1, motor=2), true=np.array([0.1, -0.3]))
+    out = _scored(facts, _decision(1, motor=2), true=np.array([0.2, -0.3]))
     assert not out['degenerate'] and out['where_ok'] == 0.0
-    assert out['torque_1_true'] == 0.1 and out['torque_2_true'] == -0.3
+    assert out['torque_1_true'] == 0.2 and out['torque_2_true'] == -0.3
 
 
 def test_confusion_counts_and_accuracies():

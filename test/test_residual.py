@@ -23,7 +23,7 @@ from flexarm_ros.core.simulator import Simulation
 
 P = params_scalar(model_params())
 #: The detector's settings of config/flexarm.yaml.
-THRESHOLDS = np.array([0.03, 0.012])
+THRESHOLDS = np.array([0.02, 0.012])
 DWELL = 0.05
 ACTIVATION = 2.0
 RELATIVE = 0.1

@@ -18,8 +18,8 @@ The isolation is scored against the run's event:
   bias or a contact does not);
 * a contact on link 2 whose true joint torques over the decision's window
   have the smaller below :data:`DEGENERATE` of the larger (its line of action
-  through a joint) is a single-joint torque like a motor's: **degenerate**,
-  counted apart too;
+  through a joint, within the resolution of the estimate's direction) is a
+  single-joint torque like a motor's: **degenerate**, counted apart too;
 * the decision is the first one whose window starts in ``[start - 0.05 s,
   end + attribution window]``; ``class_ok`` (fault against collision) and
   ``where_ok`` (which motor, which link) are scored on the others, and the
@@ -42,8 +42,10 @@ __all__ = ['PAIR', 'decision_label', 'residual_figures', 'truth_label']
 #: Label of the joint-1 class: a motor-1 fault or a link-1 contact (one direction).
 PAIR = 'joint 1 (motor 1 or link 1)'
 #: A link-2 contact is degenerate when its smaller joint torque is below this share of
-#: the larger (its line of action through a joint, within 10 %).
-DEGENERATE = 0.1
+#: the larger: its line of action (nearly) through a joint, within what the estimate
+#: leaks between the joints for a single-joint cause (the isolation's RATIO; measured
+#: in campaigns: the faults' estimated ratio stays below it).
+DEGENERATE = RATIO
 #: How early a decision's window may start before the event [s] (one dwell of noise).
 _EARLY = 0.05
 

@@ -21,9 +21,11 @@ second-order transition ``I + A dt + A^2 dt^2 / 2`` of the Jacobian ``A``.
 The detection statistic is ``s_k = max_i |d_hat_i| / b_i`` with the bound
 ``b_i = threshold_i + relative u_bar_i``: a model within a few per cent of
 the plant leaves in ``d_hat`` a few per cent of the torques the motion takes,
-so the bound grows with ``u_bar_i``, the command's magnitude low-passed with
-the time constant :data:`U_TAU` (an adaptive threshold; a loss of a share
-``1 - e > relative`` of the torque stays above it). The residual flag runs
+so the bound grows with ``u_bar_i``, the magnitude of the torques on joint i
+(the command, or the model's inertial and Coriolis/centrifugal terms when
+larger: a fast motion) low-passed with the time constant :data:`U_TAU` (an
+adaptive threshold; a loss of a share ``1 - e > relative`` of the torque
+stays above it). The residual flag runs
 the paper's three-valued logic on ``s``
 (:func:`~flexarm_ros.core.monitor.monitor_update` with the threshold 1), so
 1 -> 2 needs ``s < 1`` for ``dwell`` (for ``activation`` at least, the first
@@ -41,8 +43,8 @@ import math
 import numpy as np
 
 from ._jit import njit
-from .model import (_outputs_into, accel, accel_jacobian, generalized_input, input_matrix,
-                    output_matrix, solve_mass)
+from .model import (_outputs_into, accel, accel_jacobian, coriolis, generalized_input,
+                    input_matrix, mass_matrix, output_matrix, solve_mass)
 from .monitor import monitor_update
 
 __all__ = ['N_AUG', 'STATE_SIZE', 'U_TAU', 'ResidualDetector', 'measurement_variances',
@@ -55,7 +57,7 @@ _P0 = 10
 _MON = _P0 + N_AUG * N_AUG
 #: Length of the detector's state array.
 STATE_SIZE = _MON + 5
-#: Time constant of the command's low-passed magnitude ``u_bar`` [s].
+#: Time constant of the low-passed torque magnitude ``u_bar`` [s].
 U_TAU = 0.2
 #: Least measurement variance [rad^2]: (1e-5 rad)^2, for exact sensors.
 _VAR_FLOOR = 1e-10
@@ -119,6 +121,25 @@ def _symmetrize_into(pn, pm):
             m = 0.5 * (pn[i, j] + pn[j, i])
             pm[i, j] = m
             pm[j, i] = m
+
+
+@njit
+def _torque_level(z, u, p):
+    """
+    Magnitude (2,) of the model's torque terms on the joints at ``z`` under ``u``.
+
+    ``max(|u_i|, |(B qddot)_i| + |c_i|)``: the command, or the inertial and
+    Coriolis/centrifugal torques when they are larger (a fast motion whose
+    terms cancel); a model off by a few per cent is off by as much of them.
+    """
+    q = z[:4]
+    qdd = accel(q, z[4:8], _force(z, u, p), p)
+    inertial = mass_matrix(q, p) @ qdd
+    cor = coriolis(q, z[4:8], p)
+    out = np.empty(2)
+    for i in range(2):
+        out[i] = max(abs(u[i]), abs(inertial[i]) + abs(cor[i]))
+    return out
 
 
 @njit
@@ -237,7 +258,7 @@ def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, relative
 
     ``out`` (5,) receives ``(d_hat_1, d_hat_2, s, b_1, b_2)`` after the update
     with ``y_k`` (3,) and ``u_k`` (2,) (``b`` the bounds); then the filter
-    predicts under ``u_k`` over ``dt``. ``u_bar`` starts at ``|u|``.
+    predicts under ``u_k`` over ``dt``. ``u_bar`` starts at the first level.
     On the first call (a fresh state) the filter starts at ``y``. A step
     whose results are not finite leaves ``state`` as it was and returns 0.
     """
@@ -249,10 +270,11 @@ def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, relative
     d0 = z[8]
     d1 = z[9]
     ubar = np.empty(2)
+    level = _torque_level(z, u, p)
     a = min(dt / U_TAU, 1.0)
     for i in range(2):
         prev = state[_MON + 3 + i]
-        ubar[i] = abs(u[i]) if np.isnan(prev) else prev + a * (abs(u[i]) - prev)
+        ubar[i] = level[i] if np.isnan(prev) else prev + a * (level[i] - prev)
     b0 = thresholds[0] + relative * ubar[0]
     b1 = thresholds[1] + relative * ubar[1]
     stat = max(abs(d0) / b0, abs(d1) / b1)
