@@ -20,7 +20,7 @@ from std_msgs.msg import Float64, UInt8
 import yaml
 
 from flexarm_ros.contract.diagnostics import isolation_result
-from flexarm_ros.contract.topics import ISOLATION_QOS
+from flexarm_ros.contract.topics import ISOLATION_QOS, TOPICS, Topics
 from flexarm_ros.core.isolation import RESULT_FIELDS
 from flexarm_ros.core.params import DEFAULT_CONFIG, load_config
 from flexarm_ros.core.scenario import apply_overrides, load_scenario
@@ -64,6 +64,9 @@ class Graph:
         if namespace:
             args[1:1] = ['-r', f'__ns:=/{namespace}']
         self.ns = f'/{namespace or "flexarm"}'
+        #: The extra topics published by the observer, controller or monitor.
+        self.chain_extra = [key for key, (_, topic, _) in (extra or {}).items()
+                            if 'plant' not in TOPICS[topic].publishers]
         self.collector = ros.add(Recorder(ros.context, {
             'x': (JointState, 'sim/state', SENSOR_QOS),
             'xhat': (JointState, 'estimated_state', SENSOR_QOS),
@@ -89,7 +92,8 @@ class Graph:
                 and ctrl.torque_publisher.get_subscription_count() >= 2
                 and ctrl.reference_publisher.get_subscription_count() >= 1
                 and mon.flag_publisher.get_subscription_count() >= 1
-                and col['eps'].get_publisher_count() >= 1)
+                and col['eps'].get_publisher_count() >= 1
+                and all(col[key].get_publisher_count() >= 1 for key in self.chain_extra))
 
     def completed(self):
         return [s for m in self.collector.get('diag') for s in m.status
@@ -241,6 +245,51 @@ def test_residual_detector_matches_the_offline_run(ros, cleanup, tmp_path):
     assert np.array_equal(np.isnan(got), np.isnan(ref['isolation']))
     assert np.nanmax(np.abs(got - ref['isolation'])) <= 1e-9
     assert graph.monitor.rejected == 0 and graph.monitor.decisions == len(ref['isolation'])
+
+
+def _period_starts(n, rate):
+    """Indices k < n of the first samples (dt = 1 ms) of each period of 1 / rate (integer)."""
+    return [k for k in range(n) if k == 0 or (k * rate) // 1000 != ((k - 1) * rate) // 1000]
+
+
+def test_viewer_copies_carry_the_first_sample_of_each_period(ros, cleanup, tmp_path):
+    """``viz/*``: exactly the samples that start a period of 1 / viz_rate, as published."""
+    sc = _scenario(*SHORT)
+    assert sc.dt == 1e-3
+    ref = offline(sc)
+    graph = Graph(ros, sc, tmp_path / 'viz.yaml', 'viz', extra={
+        'vx': (JointState, Topics.VIZ_STATE, SENSOR_QOS),
+        'vxhat': (JointState, Topics.VIZ_ESTIMATED_STATE, SENSOR_QOS),
+        'vref': (JointState, Topics.VIZ_REFERENCE, COMMAND_QOS),
+        'vflag': (UInt8, Topics.VIZ_FLAG, COMMAND_QOS),
+        'ref': (JointState, Topics.REFERENCE, COMMAND_QOS)})
+    rate = graph.plant.param_values['viz_rate']
+    assert rate == 30.0 and all(node.param_values['viz_rate'] == rate
+                                for node in graph.nodes.values())
+    graph.wait_done(ros)
+    n = sc.n_steps
+    starts = _period_starts(n, 30)
+    assert starts[:4] == [0, 34, 67, 100] and len(starts) == 15
+    # the observer's estimate and the controller's reference of sample n (one past the
+    # run) start a period too (n * 30 / 1000 = 15): published, as their full topics are
+    after = _period_starts(n + 1, 30)[len(starts):]
+    col = graph.collector
+    wait_for(lambda: all(col.count(key) >= len(starts) for key in ('vx', 'vflag'))
+             and all(col.count(key) >= len(starts) + len(after) for key in ('vxhat', 'vref')),
+             30.0, 'the viewer copies')
+    full = {key: {ns_from_stamp(m.header.stamp): m for m in col.get(key)}
+            for key in ('x', 'xhat', 'ref')}
+    for key, viz, extra in (('x', 'vx', []), ('xhat', 'vxhat', after), ('ref', 'vref', after)):
+        msgs = col.get(viz)
+        stamps = [ns_from_stamp(m.header.stamp) for m in msgs]
+        assert stamps == [stamp_ns(k, sc.dt) for k in starts + extra], key
+        for m, stamp in zip(msgs, stamps):
+            same = full[key][stamp]
+            assert (list(m.name), list(m.position), list(m.velocity)) == \
+                (list(same.name), list(same.position), list(same.velocity)), (key, stamp)
+    vx = np.array([np.r_[m.position, m.velocity] for m in col.get('vx')])
+    assert np.max(np.abs(vx - ref['x'][starts])) <= 1e-9
+    assert [m.data for m in col.get('vflag')] == ref['flag'][starts].tolist()
 
 
 @pytest.mark.slow

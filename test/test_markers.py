@@ -25,9 +25,10 @@ from flexarm_ros.contract.stamps import stamp_from_ns
 from flexarm_ros.contract.topics import TOPICS, Topics
 from flexarm_ros.core.geometry import (
     active_forces, arm_points, arm_scene, flag_color, FLAG_COLORS, FORCE_SCALE,
-    forearm_polyline, link1_segment, reference_points, sample_due)
+    forearm_polyline, link1_segment, reference_points)
 from flexarm_ros.core.model import FlexarmModel, point, rigid_point
 from flexarm_ros.core.params import model_params
+from flexarm_ros.core.sampling import PeriodSampler, sample_due
 from flexarm_ros.core.scenario import ActuatorFault, Collision, SCENARIO_DIR
 
 P = model_params()
@@ -90,6 +91,17 @@ def test_sample_due_gives_rate_samples_per_second():
     assert len(drawn) == 60
     assert drawn[:4] == [0, 34, 67, 100]
     assert all(math.floor(k * 30 / 1000) == i for i, k in enumerate(drawn))
+
+
+def test_period_sampler_keeps_the_first_sample_of_each_period_and_restarts():
+    sampler = PeriodSampler()
+    stamps = [k * 1_000_000 for k in range(2000)]
+    kept = [ns for ns in stamps if sampler.due(ns, 30.0)]
+    assert kept == [stamps[k] for k in (0, 34, 67, 100)] + kept[4:] and len(kept) == 60
+    assert not sampler.due(stamps[-1], 30.0)  # the same stamp again (a republish)
+    assert sampler.due(stamps[5], 30.0)  # time went back: the periods start again
+    assert not sampler.due(stamps[6], 30.0) and sampler.due(stamps[34], 30.0)
+    assert not any(PeriodSampler().due(ns, 0.0) for ns in stamps)  # rate 0: none
 
 
 def _by_ns(array):

@@ -12,7 +12,8 @@ from std_msgs.msg import String, UInt8
 from visualization_msgs.msg import Marker, MarkerArray
 
 from flexarm_ros.contract.markers import FRAME_ID
-from flexarm_ros.contract.topics import COMMAND_PUB_QOS, EVENTS_QOS, MARKERS_QOS, SENSOR_QOS
+from flexarm_ros.contract.topics import (
+    COMMAND_PUB_QOS, EVENTS_QOS, MARKERS_QOS, SENSOR_QOS, Topics)
 from flexarm_ros.core.geometry import FLAG_COLORS
 from flexarm_ros.core.model import FlexarmModel
 from flexarm_ros.nodes.common import joint_state, JOINTS, ns_from_stamp, stamp_from_ns
@@ -35,10 +36,10 @@ def _setup(ros, ns, **params):
     rec = ros.add(Recorder(ros.context, {'markers': (MarkerArray, 'markers', MARKERS_QOS)},
                            name='feeder', namespace=ns))
     rec.pubs = {
-        'x': rec.create_publisher(JointState, 'sim/state', SENSOR_QOS),
-        'xhat': rec.create_publisher(JointState, 'estimated_state', SENSOR_QOS),
-        'ref': rec.create_publisher(JointState, 'reference', COMMAND_PUB_QOS),
-        'flag': rec.create_publisher(UInt8, 'monitor/flag', COMMAND_PUB_QOS),
+        'x': rec.create_publisher(JointState, Topics.VIZ_STATE, SENSOR_QOS),
+        'xhat': rec.create_publisher(JointState, Topics.VIZ_ESTIMATED_STATE, SENSOR_QOS),
+        'ref': rec.create_publisher(JointState, Topics.VIZ_REFERENCE, COMMAND_PUB_QOS),
+        'flag': rec.create_publisher(UInt8, Topics.VIZ_FLAG, COMMAND_PUB_QOS),
         'events': rec.create_publisher(String, 'sim/events', EVENTS_QOS),
     }
     overrides = [Parameter(name, value=value) for name, value in params.items()]
@@ -83,7 +84,7 @@ def test_draws_the_newest_sample_once_per_period(ros, ns, cleanup):
     assert first[('reference', 0)].action == Marker.ADD
     # 10 ms is in the period of 0 (30 per second): not drawn; 40 ms starts the next one
     _sample(rec, 10_000_000, q0)
-    wait_for(lambda: node._stamp == 10_000_000, 10.0, 'the node to take the 10 ms sample')
+    wait_for(lambda: node.stamps['x'] == 10_000_000, 10.0, 'the node to take the 10 ms sample')
     _sample(rec, 40_000_000, q0)
     wait_for(lambda: rec.count('markers') == 2, 10.0, 'the second markers')
     assert [_stamp(m) for m in rec.get('markers')] == [0, 40_000_000]
@@ -122,8 +123,23 @@ def test_parameters(ros, ns, cleanup):
     _sample(rec, 0, q)
     wait_for(lambda: rec.count('markers') == 1, 10.0, 'the first markers')
     _sample(rec, 150_000_000, q)  # 0.15 s: the same period of 1 / 5 s
-    wait_for(lambda: node._stamp == 150_000_000, 10.0, 'the 0.15 s sample')
+    wait_for(lambda: node.stamps['x'] == 150_000_000, 10.0, 'the 0.15 s sample')
     _sample(rec, 200_000_000, q)
     wait_for(lambda: rec.count('markers') == 2, 10.0, 'two markers')
     assert [_stamp(m) for m in rec.get('markers')] == [0, 200_000_000]
     assert {m.header.frame_id for m in rec.get('markers')[0].markers} == {'world'}
+
+
+def test_a_true_state_waits_one_tick_for_its_estimate_and_reference(ros, ns, cleanup):
+    _, node = _setup(ros, ns)
+    node.destroy_timer(node.timer)  # _ready is called by hand below
+    node.stamps.update(x=100, xhat=90, ref=100)
+    assert node._ready() is None  # the estimate of 100 is not in: wait a tick
+    assert node._ready() == 100  # the next tick: drawn with the newest one
+    assert node._ready() is None  # drawn once
+    node.stamps.update(x=200, xhat=200, ref=200)
+    assert node._ready() == 200  # complete: drawn at once
+    node.stamps.update(x=300)
+    assert node._ready() is None
+    node.stamps.update(xhat=300, ref=400)
+    assert node._ready() == 300

@@ -21,7 +21,10 @@ the lockstep graph publishes: ``/clock``, ``sim/state``, ``encoders``,
 (controller); ``monitor/epsilon``, ``monitor/flag``, ``monitor/stamped``
 (monitor; with the residual detector's series also ``monitor/disturbance``,
 ``monitor/residual_flag`` and, at the sample of each decision,
-``monitor/isolation``); ``markers`` (the markers node: the arm at ``x_k``, ``xhat_k``,
+``monitor/isolation``); the viewer copies ``viz/state``,
+``viz/estimated_state``, ``viz/reference`` and ``viz/flag`` right after their
+full topics, for the first sample of each period of :data:`VIZ_RATE` per
+second; ``markers`` (the markers node: the arm at ``x_k``, ``xhat_k``,
 ``ref_k`` and the flag, :mod:`flexarm_ros.contract.markers`, for the first
 sample of each period of ``markers_rate`` per second, 30 by default);
 ``sim/applied_torque`` (plant, after the step). ``/diagnostics``
@@ -58,15 +61,18 @@ from flexarm_ros.contract.stamps import ns_from_stamp, stamp_from_ns, stamp_ns
 from flexarm_ros.contract.topics import (
     full_topic, JOINTS, LAYOUTS, MONITOR_STAMPED_NAMES, NAMESPACE, normalize_namespace,
     STATE_NAMES, TIP_NAME, TOPICS, Topics)
-from flexarm_ros.core.geometry import arm_scene, sample_due
+from flexarm_ros.core.geometry import arm_scene
 from flexarm_ros.core.isolation import RESULT_FIELDS
 from flexarm_ros.core.model import clamped_angles
+from flexarm_ros.core.sampling import PeriodSampler, sample_due
+from flexarm_ros.schema import setting
 
 __all__ = [
     'METADATA_NAME',
     'MONITOR_STAMPED_NAMES',
     'SIM_TOPICS',
     'SOURCE',
+    'VIZ_RATE',
     'encoders',
     'normalize_namespace',
     'scheduled_events',
@@ -94,6 +100,9 @@ SIM_TOPICS = {
                         }.get(name, spec.publishers)]
 }
 _NS_PER_S = 1_000_000_000
+#: Samples per second of sim time of the viewer copies (``viz/*``): the nodes'
+#: default ``viz_rate``.
+VIZ_RATE = setting('viz_rate').default
 
 
 #: The residual detector's topics (in a recording of a run with its series only).
@@ -241,13 +250,18 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
     events = list(scenario.events)
     force_ids = [i for i, ev in enumerate(events) if hasattr(ev, 'link')]
     last_flag = last_bucket = None
+    viz_sampler = PeriodSampler()
     for k in range(n):
         ns_k = stamp_ns(k, dt)
         stamp = stamp_from_ns(ns_k)
         new_second = k == 0 or ns_k // _NS_PER_S != stamp_ns(k - 1, dt) // _NS_PER_S
         # plant: the sample
         yield topic[Topics.CLOCK], clock(stamp), ns_k
-        yield topic[Topics.SIM_STATE], js(stamp, STATE_NAMES, x[k, :4], x[k, 4:]), ns_k
+        viz = viz_sampler.due(ns_k, VIZ_RATE)
+        state = js(stamp, STATE_NAMES, x[k, :4], x[k, 4:])
+        yield topic[Topics.SIM_STATE], state, ns_k
+        if viz:
+            yield topic[Topics.VIZ_STATE], state, ns_k
         yield topic[Topics.ENCODERS], js(stamp, JOINTS, y[k, :2]), ns_k
         yield topic[Topics.TIP_DEFLECTION], float64(data=float(y[k, 2])), ns_k
         yield topic[Topics.TIP_DEFLECTION_STAMPED], js(stamp, (TIP_NAME,), y[k, 2:3]), ns_k
@@ -258,8 +272,10 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
         # observer: the estimate of the sample (its step k-1 -> k done)
         thc = clamped_angles(xhat[k], p)
         yield topic[Topics.ESTIMATED_ENCODERS], js(stamp, JOINTS, thc[:2], thc[2:]), ns_k
-        yield (topic[Topics.ESTIMATED_STATE],
-               js(stamp, STATE_NAMES, xhat[k, :4], xhat[k, 4:]), ns_k)
+        estimate = js(stamp, STATE_NAMES, xhat[k, :4], xhat[k, 4:])
+        yield topic[Topics.ESTIMATED_STATE], estimate, ns_k
+        if viz:
+            yield topic[Topics.VIZ_ESTIMATED_STATE], estimate, ns_k
         if new_second:
             yield topic[Topics.DIAGNOSTICS], _status(
                 ns, 'observer', DiagnosticStatus.OK, 'estimating', observer_status(
@@ -267,7 +283,10 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
                     k, field, {}), stamp), ns_k
         # controller
         yield topic[Topics.TORQUE_COMMAND], js(stamp, JOINTS, effort=u[k]), ns_k
-        yield topic[Topics.REFERENCE], js(stamp, JOINTS, ref[k, :2], ref[k, 2:]), ns_k
+        reference = js(stamp, JOINTS, ref[k, :2], ref[k, 2:])
+        yield topic[Topics.REFERENCE], reference, ns_k
+        if viz:
+            yield topic[Topics.VIZ_REFERENCE], reference, ns_k
         if new_second:
             yield topic[Topics.DIAGNOSTICS], _status(
                 ns, 'controller', DiagnosticStatus.OK, 'tracking',
@@ -275,7 +294,10 @@ def sim_messages(scenario, series, namespace=NAMESPACE, wall_time=None, encoded=
         # monitor
         flag = int(flags[k])
         yield topic[Topics.EPSILON], float64(data=float(eps[k])), ns_k
-        yield topic[Topics.FLAG], uint8(data=flag), ns_k
+        flag_message = uint8(data=flag)
+        yield topic[Topics.FLAG], flag_message, ns_k
+        if viz:
+            yield topic[Topics.VIZ_FLAG], flag_message, ns_k
         yield (topic[Topics.MONITOR_STAMPED],
                js(stamp, MONITOR_STAMPED_NAMES, (eps[k], float(flag))), ns_k)
         counters = None

@@ -35,6 +35,7 @@ __all__ = [
     'TOPICS',
     'TopicSpec',
     'Topics',
+    'VIZ_TOPICS',
     'full_topic',
     'normalize_namespace',
     'ros_namespace',
@@ -83,6 +84,13 @@ class Topics:
     #: The arm drawn for Foxglove and RViz (``visualization_msgs/MarkerArray``,
     #: :mod:`flexarm_ros.contract.markers`).
     MARKERS = 'markers'
+    #: Viewer copies of ``sim/state``, ``estimated_state``, ``reference`` and
+    #: ``monitor/flag`` (:data:`VIZ_TOPICS`): the first sample of each period of
+    #: ``1 / viz_rate`` of sim time, from the node that publishes the full topic.
+    VIZ_STATE = 'viz/state'
+    VIZ_ESTIMATED_STATE = 'viz/estimated_state'
+    VIZ_REFERENCE = 'viz/reference'
+    VIZ_FLAG = 'viz/flag'
     CLOCK = '/clock'
     DIAGNOSTICS = '/diagnostics'
 
@@ -143,6 +151,14 @@ LAYOUTS = {
     Topics.DISTURBANCE: JointStateLayout(JOINTS, effort=2),
 }
 
+#: Full topic -> its viewer copy (same type, QoS and layout; thinned to
+#: ``viz_rate`` per second of sim time, :class:`~flexarm_ros.core.sampling.PeriodSampler`).
+VIZ_TOPICS = {Topics.SIM_STATE: Topics.VIZ_STATE,
+              Topics.ESTIMATED_STATE: Topics.VIZ_ESTIMATED_STATE,
+              Topics.REFERENCE: Topics.VIZ_REFERENCE,
+              Topics.FLAG: Topics.VIZ_FLAG}
+LAYOUTS.update({viz: LAYOUTS[full] for full, viz in VIZ_TOPICS.items() if full in LAYOUTS})
+
 #: One topic of the graph.
 TopicSpec = collections.namedtuple('TopicSpec', 'name type qos publishers stamped layout')
 TopicSpec.__doc__ = """
@@ -169,9 +185,9 @@ def _spec(name, type_name, qos, publishers, stamped=True):
     return TopicSpec(name, type_name, qos, tuple(publishers), stamped, LAYOUTS.get(name))
 
 
-#: Every topic of the graph, in the order the plant, observer, controller
-#: and monitor publish them within a step.
-TOPICS = collections.OrderedDict((spec.name, spec) for spec in (
+#: The topics of the graph but the viewer copies and ``/diagnostics``, in the
+#: order the plant, observer, controller and monitor publish them within a step.
+_FULL = (
     _spec(Topics.CLOCK, 'rosgraph_msgs/msg/Clock', CLOCK_QOS, ('plant',)),
     _spec(Topics.SIM_STATE, _JS, SENSOR_QOS, ('plant',)),
     _spec(Topics.ENCODERS, _JS, SENSOR_QOS, ('plant',)),
@@ -192,6 +208,11 @@ TOPICS = collections.OrderedDict((spec.name, spec) for spec in (
     _spec(Topics.EVENTS, 'std_msgs/msg/String', EVENTS_QOS, ('plant', 'injector'), False),
     _spec(Topics.MARKERS, 'visualization_msgs/msg/MarkerArray', MARKERS_QOS, ('markers',),
           False),
+)
+TOPICS = collections.OrderedDict((spec.name, spec) for spec in (
+    *_FULL,
+    *(spec._replace(name=VIZ_TOPICS[spec.name], layout=LAYOUTS.get(VIZ_TOPICS[spec.name]))
+      for spec in _FULL if spec.name in VIZ_TOPICS),
     _spec(Topics.DIAGNOSTICS, 'diagnostic_msgs/msg/DiagnosticArray', DIAGNOSTICS_QOS,
           ('plant', 'observer', 'controller', 'monitor', 'injector', 'recorder')),
 ))

@@ -34,7 +34,6 @@ __all__ = [
     'forearm_polyline',
     'link1_segment',
     'reference_points',
-    'sample_due',
 ]
 
 #: RGBA colour of each monitor flag: 1 not active (grey), 2 no anomaly (green),
@@ -210,31 +209,6 @@ def active_forces(t, events, q, p):
 def flag_color(flag):
     """RGBA of a monitor flag (:data:`FLAG_COLORS`; grey if unknown or None)."""
     return FLAG_COLORS.get(None if flag is None else int(flag), _UNKNOWN_FLAG)
-
-
-def sample_due(ns, last_bucket, rate):
-    """
-    Whether a sample stamped ``ns`` starts a new period of ``rate`` per second of sim time.
-
-    Parameters
-    ----------
-    ns : int
-        Stamp of the sample [ns].
-    last_bucket : int or None
-        The period of the last sample drawn (None: none yet).
-    rate : float
-        Samples drawn per second of sim time (> 0).
-
-    Returns
-    -------
-    tuple
-        ``(due, bucket)``: whether to draw it, and its period
-        ``floor(ns rate / 1e9)``.
-
-    """
-    bucket = int(ns) * float(rate) // 1e9
-    bucket = int(bucket)
-    return last_bucket is None or bucket > last_bucket, bucket
 
 
 def arm_scene(t, x, p, xhat=None, ref=None, flag=None, events=(), n=21):

@@ -18,10 +18,11 @@ from rclpy.parameter import Parameter
 
 from flexarm_ros.contract.dds import use_dds_profile
 from flexarm_ros.contract.diagnostics import diagnostic_array
-from flexarm_ros.contract.topics import DIAGNOSTICS_QOS, NAMESPACE, Topics
+from flexarm_ros.contract.topics import DIAGNOSTICS_QOS, NAMESPACE, Topics, VIZ_TOPICS
+from flexarm_ros.core.sampling import PeriodSampler
 from flexarm_ros.nodes.drain import Drained
 
-__all__ = ['FlexarmNode', 'steady_clock']
+__all__ = ['FlexarmNode', 'ViewerCopy', 'steady_clock']
 
 use_dds_profile()
 
@@ -29,6 +30,38 @@ use_dds_profile()
 def steady_clock():
     """Return a wall (steady) clock for timers that must not follow simulated time."""
     return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+class ViewerCopy:
+    """
+    The viewer copy of one of the node's topics (:data:`~flexarm_ros.contract.topics.VIZ_TOPICS`).
+
+    Publishes the first sample of each period of ``1 / viz_rate`` of sim time
+    (the node's ``viz_rate``, read at each sample; 0: none), with the type and
+    QoS of the full topic.
+
+    Parameters
+    ----------
+    node : FlexarmNode
+        A node with the ``viz_rate`` setting.
+    msg_type : type
+        The full topic's message type.
+    topic : str
+        The full topic (a key of ``VIZ_TOPICS``).
+    qos : rclpy.qos.QoSProfile
+        The full topic's QoS.
+
+    """
+
+    def __init__(self, node, msg_type, topic, qos):
+        self.publisher = node.create_publisher(msg_type, VIZ_TOPICS[topic], qos)
+        self.sampler = PeriodSampler()
+        self.values = node.param_values
+
+    def publish(self, ns, message):
+        """Publish ``message`` (bytes or message) of the sample stamped ``ns`` if it is due."""
+        if self.sampler.due(ns, self.values['viz_rate']):
+            self.publisher.publish(message)
 
 
 class FlexarmNode(Node):

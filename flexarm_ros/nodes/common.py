@@ -2,7 +2,7 @@
 What the nodes of the suite share, re-exported from the modules that hold it.
 
 - topics, QoS, stamps and messages: the graph contract (:mod:`flexarm_ros.contract`);
-- the base node :class:`FlexarmNode` and :func:`steady_clock`: :mod:`.base`;
+- the base node :class:`FlexarmNode`, :class:`ViewerCopy` and :func:`steady_clock`: :mod:`.base`;
 - parameters from the schema (:class:`ParamSpec`, :func:`node_specs`): :mod:`.params`;
 - the plant's ``events`` parameter (:func:`parse_events`): :mod:`.events`;
 - the parameter files of a scenario (:func:`scenario_parameters`,
@@ -19,7 +19,7 @@ from flexarm_ros.contract.stamps import (
 from flexarm_ros.contract.topics import (
     CLOCK_QOS, COMMAND_PUB_QOS, COMMAND_QOS, DEEP_SENSOR_QOS, DIAGNOSTICS_QOS, EVENTS_QOS,
     JOINTS, NAMESPACE, ros_namespace, SENSOR_QOS, STATE_NAMES, TIP_NAME, Topics)
-from flexarm_ros.nodes.base import FlexarmNode, steady_clock
+from flexarm_ros.nodes.base import FlexarmNode, steady_clock, ViewerCopy
 from flexarm_ros.nodes.events import parse_events
 from flexarm_ros.nodes.executors import (
     DEFAULT_NODE_EXECUTOR, EXECUTOR_ENV, make_node_executor, node_executor_name,
@@ -50,6 +50,7 @@ __all__ = [
     'STATE_NAMES',
     'TIP_NAME',
     'Topics',
+    'ViewerCopy',
     'check_model',
     'index_from_ns',
     'joint_state',

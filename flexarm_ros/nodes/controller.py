@@ -3,13 +3,14 @@
 
 On every ``estimated_encoders`` message (stamped ``t_k``) it evaluates the
 reference at ``t_k`` and the PD law (17) on the estimated clamped angles and
-rates, and publishes ``torque_command`` then ``reference``, both stamped
-``t_k``, as CDR bytes (:mod:`flexarm_ros.contract`; the estimate is taken
-raw). An estimate not newer than the last one answered (a duplicate, or one
-overtaken by a newer one) is counted stale and not answered; time going back
-by more than 1 s is a restarted stream and is answered. Gains and reference
-can be retuned live. Time comes from the stamps: the node needs no
-``/clock`` (``use_sim_time`` defaults to False).
+rates, and publishes ``torque_command`` then ``reference`` (and its viewer
+copy ``viz/reference``), stamped ``t_k``, as CDR bytes
+(:mod:`flexarm_ros.contract`; the estimate is taken raw). An estimate not
+newer than the last one answered (a duplicate, or one overtaken by a newer
+one) is counted stale and not answered; time going back by more than 1 s is a
+restarted stream and is answered. Gains and reference can be retuned live.
+Time comes from the stamps: the node needs no ``/clock`` (``use_sim_time``
+defaults to False).
 """
 
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -20,7 +21,7 @@ from flexarm_ros.contract.codec import MessageError
 from flexarm_ros.contract.diagnostics import controller_status
 from flexarm_ros.contract.topics import COMMAND_PUB_QOS, LAYOUTS, SENSOR_QOS, Topics
 from flexarm_ros.core.controller import pd_law, PDController, Reference
-from flexarm_ros.nodes.common import FlexarmNode, node_specs, run
+from flexarm_ros.nodes.common import FlexarmNode, node_specs, run, ViewerCopy
 
 __all__ = ['ControllerNode', 'build_reference', 'main']
 
@@ -74,6 +75,7 @@ class ControllerNode(FlexarmNode):
             JointState, Topics.TORQUE_COMMAND, COMMAND_PUB_QOS)
         self.reference_publisher = self.create_publisher(
             JointState, Topics.REFERENCE, COMMAND_PUB_QOS)
+        self.reference_viz = ViewerCopy(self, JointState, Topics.REFERENCE, COMMAND_PUB_QOS)
         self.create_subscription(JointState, Topics.ESTIMATED_ENCODERS,
                                  self.estimated_encoders_callback, SENSOR_QOS, raw=True)
         self._estimate_layout = LAYOUTS[Topics.ESTIMATED_ENCODERS]
@@ -126,7 +128,9 @@ class ControllerNode(FlexarmNode):
         ref = ctrl.reference(ns / 1e9)
         u = pd_law(thc, ref, ctrl.kp, ctrl.kd)
         self.torque_publisher.publish(self._torque_layout.encode(ns, u))
-        self.reference_publisher.publish(self._reference_layout.encode(ns, ref))
+        reference = self._reference_layout.encode(ns, ref)
+        self.reference_publisher.publish(reference)
+        self.reference_viz.publish(ns, reference)
         self.commands += 1
         second = ns // 1_000_000_000
         if second != self._last_second:

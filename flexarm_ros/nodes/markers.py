@@ -6,19 +6,23 @@ Publishes ``markers`` (``visualization_msgs/MarkerArray``,
 (default ``flexarm_base``): the true arm of ``sim/state``, the estimated arm
 of ``estimated_state``, the reference of ``reference``, the colour of
 ``monitor/flag`` and the arrows of the collisions of ``sim/events`` that act
-at the sample's time.
+at the sample's time. It reads the viewer copies of the four per-sample
+topics (``viz/state``, ``viz/estimated_state``, ``viz/reference``,
+``viz/flag``: the first sample of each ``1 / viz_rate`` of sim time, which
+their publishers send beside the full topics), so that the 1 kHz streams
+are not delivered to this process.
 
 Nothing waits for this node and nothing is dispatched to it per message: its
 inputs are drained subscriptions (:mod:`flexarm_ros.nodes.drain`) of depth 1,
 best effort (a reliable publisher serves them without acknowledgements), and
-a wall timer at twice ``rate`` takes the newest message of each. A sample is
-drawn when it is the first one seen of a new period of ``1 / rate`` seconds
-of sim time, so the markers come at ``rate`` per second of sim time in
-realtime, and at most ``2 rate`` per wall second when the loop runs faster
-(each showing the newest sample). The estimate, the reference and the flag
-shown are the newest received, possibly a step away from the true state's
-sample (stamped on every marker). Time that goes back (a looping replay)
-starts the periods again. The array is published as serialized bytes
+a wall timer at twice ``rate`` takes the newest message of each. A true
+state is drawn once the estimate and the reference of its stamp are in (or
+at the next tick, with the newest ones), when it is the first one seen of a
+new period of ``1 / rate`` seconds of sim time: the markers come at ``rate``
+(at most ``viz_rate``) per second of sim time in realtime, and at most ``2
+rate`` per wall second when the loop runs faster (each showing the newest
+sample). The flag shown is the newest received. Time that goes back (a
+looping replay) starts the periods again. The array is published as serialized bytes
 (:func:`~flexarm_ros.contract.markers.encode_marker_array`, a tenth of the
 cost of building the rclpy message).
 """
@@ -33,7 +37,8 @@ from flexarm_ros.bag.series import events_from_messages
 from flexarm_ros.contract.codec import decode_uint8, MessageError
 from flexarm_ros.contract.markers import encode_marker_array
 from flexarm_ros.contract.topics import EVENTS_QOS, LAYOUTS, MARKERS_QOS, Topics
-from flexarm_ros.core.geometry import arm_scene, sample_due
+from flexarm_ros.core.geometry import arm_scene
+from flexarm_ros.core.sampling import PeriodSampler
 from flexarm_ros.nodes.common import (
     check_model, FlexarmNode, node_specs, run, steady_clock)
 from flexarm_ros.nodes.drain import Drained, DrainedSubscriptions, take_all, take_latest
@@ -44,9 +49,9 @@ __all__ = ['INPUT_QOS', 'MarkersNode', 'main']
 INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                        reliability=ReliabilityPolicy.BEST_EFFORT)
 _WARN_THROTTLE = 5.0
-#: Inputs other than the events: key, type, topic.
-_INPUTS = (('x', JointState, Topics.SIM_STATE), ('xhat', JointState, Topics.ESTIMATED_STATE),
-           ('ref', JointState, Topics.REFERENCE), ('flag', UInt8, Topics.FLAG))
+#: Inputs other than the events (the viewer copies): key, type, topic.
+_INPUTS = (('x', JointState, Topics.VIZ_STATE), ('xhat', JointState, Topics.VIZ_ESTIMATED_STATE),
+           ('ref', JointState, Topics.VIZ_REFERENCE), ('flag', UInt8, Topics.VIZ_FLAG))
 
 
 class MarkersNode(DrainedSubscriptions, FlexarmNode):
@@ -72,12 +77,15 @@ class MarkersNode(DrainedSubscriptions, FlexarmNode):
         self.events_subscription = self.create_subscription(
             String, Topics.EVENTS, Drained(), EVENTS_QOS, raw=True)
         self.latest = {'x': None, 'xhat': None, 'ref': None, 'flag': None}
+        #: Stamp [ns] of the newest true state, estimate and reference taken.
+        self.stamps = {'x': None, 'xhat': None, 'ref': None}
         self.payloads = []
         self.events = []
         self.published = 0
         self.rejected = 0
-        self._bucket = None
-        self._stamp = None
+        self._sampler = PeriodSampler()
+        self._drawn = None
+        self._waited = None
         self.timer = self._make_timer()
         self.enable_parameter_validation()
 
@@ -92,8 +100,7 @@ class MarkersNode(DrainedSubscriptions, FlexarmNode):
             self.timer = self._make_timer()
 
     def _take(self):
-        """Take the newest message of each input; return whether a new true state came."""
-        fresh = False
+        """Take the newest message of each input (and the events)."""
         for name, (topic, sub) in self.inputs.items():
             data = take_latest(sub)
             if data is None:
@@ -109,9 +116,7 @@ class MarkersNode(DrainedSubscriptions, FlexarmNode):
                                    _WARN_THROTTLE)
                 continue
             self.latest[name] = values
-            if name == 'x':
-                fresh = ns != self._stamp
-                self._stamp = ns
+            self.stamps[name] = ns
         payloads = [deserialize_message(data, String).data
                     for data in take_all(self.events_subscription)]
         if payloads:
@@ -120,19 +125,31 @@ class MarkersNode(DrainedSubscriptions, FlexarmNode):
             self.events = events_from_messages(self.payloads, notes)
             for note in notes:
                 self.log_throttled('warning', note, _WARN_THROTTLE)
-        return fresh
+
+    def _ready(self):
+        """
+        Return the stamp of the true state to draw now, or None.
+
+        A true state not drawn yet is ready once the estimate and the
+        reference of its stamp (or later ones) are in, or at the tick after
+        the one it came at.
+        """
+        ns = self.stamps['x']
+        if ns is None or ns == self._drawn:
+            return None
+        if self._waited != ns and any(self.stamps[key] is None or self.stamps[key] < ns
+                                      for key in ('xhat', 'ref')):
+            self._waited = ns
+            return None
+        self._drawn = ns
+        return ns
 
     def timer_callback(self):
-        """Draw the newest sample if it starts a new period of sim time."""
-        if not self._take():
+        """Draw the newest true state if it is ready and starts a new period of sim time."""
+        self._take()
+        ns = self._ready()
+        if ns is None or not self._sampler.due(ns, self.param_values['rate']):
             return
-        ns = self._stamp
-        if self._bucket is not None and ns * self.param_values['rate'] // 1e9 < self._bucket:
-            self._bucket = None  # time went back
-        due, bucket = sample_due(ns, self._bucket, self.param_values['rate'])
-        if not due:
-            return
-        self._bucket = bucket
         t = ns / 1e9
         scene = arm_scene(t, self.latest['x'], self.model, self.latest['xhat'],
                           self.latest['ref'], self.latest['flag'], self.events)

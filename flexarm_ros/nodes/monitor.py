@@ -6,9 +6,10 @@ observer's) by stamp, feeds each pair to the monitor (23) at its sample time
 and publishes ``monitor/epsilon`` and ``monitor/flag`` (no stamp, as the topic
 contract says) and ``monitor/stamped`` (``sensor_msgs/JointState``, names
 ``epsilon`` and ``flag``, position ``[epsilon, flag]``, stamped with the
-sample it answers), all reliable. The flag goes on ``/diagnostics`` at 1 Hz of
-sim time and whenever it changes: 1 is WARN (monitor not active), 2 OK, 3
-ERROR (anomaly detected).
+sample it answers), all reliable; the flag's viewer copy ``viz/flag`` carries
+the flags of the first samples of the periods of ``1 / viz_rate``. The flag
+goes on ``/diagnostics`` at 1 Hz of sim time and whenever it changes: 1 is
+WARN (monitor not active), 2 OK, 3 ERROR (anomaly detected).
 
 Both inputs are taken raw, best effort (as the sensor streams are published)
 with a deep history (:data:`INPUT_QOS`, keep last 1000), so that a monitor
@@ -65,7 +66,7 @@ from flexarm_ros.core.monitor import Monitor
 from flexarm_ros.core.pairing import HOLD, RESTART, StampBuffer, StreamGuard
 from flexarm_ros.core.params import params_scalar
 from flexarm_ros.core.residual import measurement_variances, ResidualDetector
-from flexarm_ros.nodes.common import FlexarmNode, node_specs, run
+from flexarm_ros.nodes.common import FlexarmNode, node_specs, run, ViewerCopy
 from flexarm_ros.nodes.params import check_model
 
 __all__ = ['COMMAND_INPUT_QOS', 'FLAG_STATUS', 'INPUT_QOS', 'MonitorNode', 'RESIDUAL_DETECTORS',
@@ -110,6 +111,7 @@ class MonitorNode(FlexarmNode):
             (0.0, 0.0), (0.0, 0.0), 0.0)  # compile the kernels before the first sample
         self.epsilon_publisher = self.create_publisher(Float64, Topics.EPSILON, COMMAND_PUB_QOS)
         self.flag_publisher = self.create_publisher(UInt8, Topics.FLAG, COMMAND_PUB_QOS)
+        self.flag_viz = ViewerCopy(self, UInt8, Topics.FLAG, COMMAND_PUB_QOS)
         self.stamped_publisher = self.create_publisher(
             JointState, Topics.MONITOR_STAMPED, COMMAND_PUB_QOS)
         self._measured_layout = LAYOUTS[Topics.ENCODERS]
@@ -313,7 +315,9 @@ class MonitorNode(FlexarmNode):
         eps = float(eps)
         flag = int(flag)
         self.epsilon_publisher.publish(encode_float64(eps))
-        self.flag_publisher.publish(encode_uint8(flag))
+        flag_data = encode_uint8(flag)
+        self.flag_publisher.publish(flag_data)
+        self.flag_viz.publish(ns, flag_data)
         self.stamped_publisher.publish(self._stamped_layout.encode(ns, (eps, float(flag))))
         second = ns // 1_000_000_000
         if flag != self._last_flag or second != self._last_second:

@@ -1,17 +1,18 @@
 """
 ``observer``: the drift-observability observer node around :class:`DriftObserver`.
 
-Subscribes to ``encoders`` and ``tip_deflection/stamped`` (the sample ``y_k``),
-``torque_command`` (``u_k``, needed by the ``open_loop`` field) and
+Subscribes to ``encoders`` and ``tip_deflection/stamped`` (the sample
+``y_k``), ``torque_command`` (``u_k``, needed by the ``open_loop`` field) and
 ``reference`` (``ref_k``, needed by the ``closed_loop`` field), all taken raw
 and paired by stamp (:class:`~flexarm_ros.core.pairing.StampBuffer`). Once
 ``y_k`` and the inputs of sample ``k`` are in, it takes the step ``xhat_k ->
 xhat_{k+1}`` and at once publishes ``estimated_encoders`` (the clamped angles
-of ``xhat_{k+1}`` and their rates) and ``estimated_state``, stamped
-``t_{k+1}``: the controller can answer sample ``k+1`` while the plant is
-still integrating to it, so the critical path of a step is controller ->
-observer -> controller, with the plant in parallel. The first estimate
-(``initial_estimate``) goes out with the stamp of the first sample.
+of ``xhat_{k+1}`` and their rates) and ``estimated_state`` (and its viewer
+copy ``viz/estimated_state``), stamped ``t_{k+1}``: the controller can answer
+sample ``k+1`` while the plant is still integrating to it, so the critical
+path of a step is controller -> observer -> controller, with the plant in
+parallel. The first estimate (``initial_estimate``) goes out with the stamp of
+the first sample.
 
 Each stamp is stepped exactly once and in order. A sample whose sensors
 never arrive (a later one is complete) is integrated over with the held
@@ -49,7 +50,8 @@ from flexarm_ros.contract.stamps import index_from_ns, stamp_ns
 from flexarm_ros.contract.topics import COMMAND_QOS, LAYOUTS, SENSOR_QOS, Topics
 from flexarm_ros.core.observer import DriftObserver
 from flexarm_ros.core.pairing import HOLD, RESTART, StampBuffer, StreamGuard
-from flexarm_ros.nodes.common import check_model, FlexarmNode, node_specs, run, steady_clock
+from flexarm_ros.nodes.common import (
+    check_model, FlexarmNode, node_specs, run, steady_clock, ViewerCopy)
 from flexarm_ros.schema import REPUBLISH_AFTER
 
 __all__ = ['ObserverNode', 'REPUBLISH_AFTER', 'STRUCTURAL', 'main']
@@ -85,6 +87,8 @@ class ObserverNode(FlexarmNode):
             JointState, Topics.ESTIMATED_ENCODERS, SENSOR_QOS)
         self.estimated_state_publisher = self.create_publisher(
             JointState, Topics.ESTIMATED_STATE, SENSOR_QOS)
+        self.estimated_state_viz = ViewerCopy(self, JointState, Topics.ESTIMATED_STATE,
+                                              SENSOR_QOS)
         self._thc_layout = LAYOUTS[Topics.ESTIMATED_ENCODERS]
         self._xhat_layout = LAYOUTS[Topics.ESTIMATED_STATE]
         self._layouts = {_ENC: LAYOUTS[Topics.ENCODERS],
@@ -345,7 +349,9 @@ class ObserverNode(FlexarmNode):
     def _send_estimate(self, ns):
         self.estimated_encoders_publisher.publish(
             self._thc_layout.encode(ns, self.observer.clamped))
-        self.estimated_state_publisher.publish(self._xhat_layout.encode(ns, self.observer.xhat))
+        xhat = self._xhat_layout.encode(ns, self.observer.xhat)
+        self.estimated_state_publisher.publish(xhat)
+        self.estimated_state_viz.publish(ns, xhat)
 
     def _publish_estimate(self, ns):
         """Step 2: ``estimated_encoders`` then ``estimated_state``, stamped ``ns``."""

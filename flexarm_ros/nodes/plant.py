@@ -1,7 +1,8 @@
 """
 ``plant``: the Flexarm hardware emulator node around :class:`flexarm_ros.core.plant.Plant`.
 
-Publishes ``/clock``, the true state ``sim/state``, the sensors ``encoders``,
+Publishes ``/clock``, the true state ``sim/state`` (and its viewer copy
+``viz/state``, :class:`~flexarm_ros.nodes.base.ViewerCopy`), the sensors ``encoders``,
 ``tip_deflection`` (and ``tip_deflection/stamped``, the same sample with its
 stamp) and, after each step, ``sim/applied_torque``; subscribes to
 ``torque_command``. Every per-sample message is published as CDR bytes from
@@ -68,7 +69,7 @@ from flexarm_ros.core.plant import Plant
 from flexarm_ros.core.sensors import SensorModel
 from flexarm_ros.core.stepping import carry_stuck_torques, CommandGate, LatencyMeter
 from flexarm_ros.nodes.common import (
-    check_model, FlexarmNode, node_specs, parse_events, run, steady_clock)
+    check_model, FlexarmNode, node_specs, parse_events, run, steady_clock, ViewerCopy)
 from flexarm_ros.nodes.injector import normalize_events
 from flexarm_ros.schema import CLOCK_MODES
 
@@ -111,6 +112,7 @@ class PlantNode(FlexarmNode):
         self.tip_stamped_publisher = self.create_publisher(
             JointState, Topics.TIP_DEFLECTION_STAMPED, SENSOR_QOS)
         self.state_publisher = self.create_publisher(JointState, Topics.SIM_STATE, SENSOR_QOS)
+        self.state_viz = ViewerCopy(self, JointState, Topics.SIM_STATE, SENSOR_QOS)
         self.tip_publisher = self.create_publisher(Float64, Topics.TIP_DEFLECTION, SENSOR_QOS)
         self.clock_publisher = self.create_publisher(Clock, Topics.CLOCK, CLOCK_QOS)
         self.applied_publisher = self.create_publisher(
@@ -312,7 +314,7 @@ class PlantNode(FlexarmNode):
         if publishers < known:
             return f'{command.topic_name}: {publishers} of {known} known publishers matched'
         for pub in (self.encoders_publisher, self.tip_publisher, self.tip_stamped_publisher,
-                    self.state_publisher, self.applied_publisher):
+                    self.state_publisher, self.state_viz.publisher, self.applied_publisher):
             matched = pub.get_subscription_count()
             known = self.count_subscribers(pub.topic_name)
             if matched < known:
@@ -447,7 +449,9 @@ class PlantNode(FlexarmNode):
         self.latency.sent(k, self._sent_wall)
         self.gate.advance_to(k)
         x = self.plant.x
-        self.state_publisher.publish(self._state_layout.encode(ns, x))
+        state = self._state_layout.encode(ns, x)
+        self.state_publisher.publish(state)
+        self.state_viz.publish(ns, state)
         self.tip_publisher.publish(encode_float64(float(y[2])))
         if self.param_values['publish_clock']:
             self.clock_publisher.publish(encode_clock(ns))

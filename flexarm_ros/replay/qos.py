@@ -31,7 +31,8 @@ REPLAY_CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=MIN_RELIABL
 
 #: Contract QoS of the node graph's topics (relative names), for bags without QoS.
 _SENSOR_TOPICS = (Topics.ENCODERS, Topics.TIP_DEFLECTION, Topics.TIP_DEFLECTION_STAMPED,
-                  Topics.ESTIMATED_STATE, Topics.ESTIMATED_ENCODERS, Topics.SIM_STATE)
+                  Topics.ESTIMATED_STATE, Topics.ESTIMATED_ENCODERS, Topics.SIM_STATE,
+                  Topics.VIZ_STATE, Topics.VIZ_ESTIMATED_STATE)
 
 
 def fallback_qos(topic, namespace=None):

@@ -312,9 +312,14 @@ SETTINGS = (
             'Samples in a row from a new estimate writer, or more than 1 s from the running '
             'stamps, that confirm a restarted stream (reset to flag 1)', lo=1, hi=100_000,
             nodes=('monitor',)),
+    # the viewer copies of the loop's topics (viz/*), which the markers node draws
+    Setting('viz_rate', 30.0, 'Samples per second of sim time of the viewer copies viz/state, '
+            'viz/estimated_state, viz/reference and viz/flag (the first sample of each '
+            '1/viz_rate); 0 = none', unit='1/s', lo=0.0, hi=1000.0,
+            nodes=('plant', 'observer', 'controller', 'monitor')),
     # the markers node (the arm for Foxglove and RViz; its model.* are the plant's)
     Setting('rate', 30.0, 'Markers per second of sim time (at most twice that per '
-            'wall second)', unit='1/s', lo=0.1, hi=1000.0, nodes=('markers',)),
+            'wall second; at most viz_rate)', unit='1/s', lo=0.1, hi=1000.0, nodes=('markers',)),
     Setting('frame_id', 'flexarm_base', 'Fixed frame of the markers (the arm base)', kind='string',
             nodes=('markers',)),
     # events: the injector's event.* (their rules are also those of a scenario's events)
