@@ -3,7 +3,8 @@ The floor of the ``markers`` node: its subscriptions and takes, no drawing.
 
 A :class:`~flexarm_ros.nodes.markers.MarkersNode` whose timer takes the
 newest message of each input (the viewer copies ``viz/*`` and
-``sim/events``), as the node does, and never draws nor publishes: what the markers node would cost the graph if drawing were free.
+``sim/events``), as the node does, and never draws nor publishes: what the
+markers node would cost the graph if drawing were free.
 ``bench/bench_graph.py --markers-off`` runs the graph with it in place of
 the markers node (the variant ``markers floor``). Run it as a node::
 

@@ -25,6 +25,7 @@ from flexarm_ros.bag.offline import (
     normalize_namespace, scheduled_events, sim_messages, sim_topics, write_sim_bag)
 from flexarm_ros.bag.series import events_from_messages, parse_joint_state, series_from_bag
 from flexarm_ros.cli.sim import main as sim_main
+from flexarm_ros.contract.topics import VIZ_TOPICS
 from flexarm_ros.core.model import clamped_angles
 from flexarm_ros.core.scenario import load_scenario, SCENARIO_DIR, scenario_from_dict
 from flexarm_ros.core.simulator import SERIES, Simulation
@@ -122,12 +123,14 @@ def test_topics_types_qos_and_counts(run):
     assert topics['/clock'].qos_profiles[0].depth == CLOCK_QOS.depth
     assert topics[f'{NS}/sim/events'].qos_profiles[0].durability == EVENTS_QOS.durability
     assert len(topics['/diagnostics'].qos_profiles) == 4
+    viz = [f'{NS}/{topic}' for topic in VIZ_TOPICS.values()]
     per_step = [t for t in expected
-                if t not in ('/diagnostics', f'{NS}/sim/events', f'{NS}/markers')]
+                if t not in ('/diagnostics', f'{NS}/sim/events', f'{NS}/markers', *viz)]
     for topic in per_step:
         assert topics[topic].message_count == N, topic
     assert topics[f'{NS}/sim/events'].message_count == 1
-    assert topics[f'{NS}/markers'].message_count == 30 * DURATION  # 30 per second of sim time
+    for topic in (f'{NS}/markers', *viz):  # 30 per second of sim time
+        assert topics[topic].message_count == 30 * DURATION, topic
 
 
 def test_messages_are_the_nodes_messages(run):

@@ -248,12 +248,12 @@ def test_residual_detector_matches_the_offline_run(ros, cleanup, tmp_path):
 
 
 def _period_starts(n, rate):
-    """Indices k < n of the first samples (dt = 1 ms) of each period of 1 / rate (integer)."""
+    """Return the k < n of the first samples (dt = 1 ms) of each period of 1 / rate (integer)."""
     return [k for k in range(n) if k == 0 or (k * rate) // 1000 != ((k - 1) * rate) // 1000]
 
 
 def test_viewer_copies_carry_the_first_sample_of_each_period(ros, cleanup, tmp_path):
-    """``viz/*``: exactly the samples that start a period of 1 / viz_rate, as published."""
+    """Check that ``viz/*`` carry exactly the samples that start a period of 1 / viz_rate."""
     sc = _scenario(*SHORT)
     assert sc.dt == 1e-3
     ref = offline(sc)
