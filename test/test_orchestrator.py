@@ -256,7 +256,8 @@ def test_collisions_detected_in_one_process(offline):
 GRAPH_TOPICS = (Topics.ENCODERS, Topics.TIP_DEFLECTION, Topics.TIP_DEFLECTION_STAMPED,
                 Topics.TORQUE_COMMAND, Topics.REFERENCE, Topics.ESTIMATED_STATE,
                 Topics.ESTIMATED_ENCODERS, Topics.EPSILON, Topics.FLAG, Topics.SIM_STATE,
-                Topics.APPLIED_TORQUE, Topics.EVENTS, Topics.MARKERS)
+                Topics.APPLIED_TORQUE, Topics.EVENTS, Topics.MARKERS, Topics.VIZ_STATE,
+                Topics.VIZ_ESTIMATED_STATE, Topics.VIZ_REFERENCE, Topics.VIZ_FLAG)
 
 
 def _stamped(bag, topic):
