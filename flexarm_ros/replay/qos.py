@@ -32,7 +32,8 @@ REPLAY_CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=MIN_RELIABL
 
 #: Contract QoS of the node graph's topics (relative names), for bags without QoS.
 _SENSOR_TOPICS = (Topics.ENCODERS, Topics.TIP_DEFLECTION, Topics.TIP_DEFLECTION_STAMPED,
-                  Topics.ESTIMATED_STATE, Topics.ESTIMATED_ENCODERS, Topics.SIM_STATE)
+                  Topics.ESTIMATED_STATE, Topics.ESTIMATED_ENCODERS, Topics.SIM_STATE,
+                  Topics.VIZ_STATE, Topics.VIZ_ESTIMATED_STATE)
 
 #: Contract QoS of the other topics that are not reliable, volatile, keep last 10.
 _OWN_QOS = {Topics.EVENTS: EVENTS_QOS, Topics.ISOLATION: ISOLATION_QOS}
