@@ -176,3 +176,12 @@ def test_campaign_with_the_residual_detector_reports_both(tmp_path):
         roc = json.load(fh)
     assert roc['residual']['setting'] == [1.0, 0.05]
     assert len(roc['residual']['points']) == 4
+
+
+def test_a_campaign_without_events_reports_its_floor(tmp_path):
+    spec = _spec(runs=2, events=dict(SPEC['events'], kinds={'none': 1}))
+    out = tmp_path / 'c'
+    run_campaign(spec, expand(spec, spec.base), str(out), workers=1, stream=None)
+    rep, _ = write_report(str(out))
+    text = open(os.path.join(rep, 'report.md'), encoding='utf-8').read()
+    assert '### Noise floor (runs without an event)' in text and '2 runs:' in text

@@ -228,7 +228,7 @@ def test_joint_1_torque_following_the_command_hints_a_loss_of_motor_1():
     # one direction with a link-1 contact: the class is joint 1, the time course the hint
     assert row['class'] == 3 and row['motor'] == 1 and row['follows'] == 1.0
     assert row['efficiency'] == pytest.approx(0.1, abs=1e-9)
-    assert 'efficiency 0.10' in describe(row)
+    assert 'efficiency 0.10' in describe(row) and 'follows' in describe(row)
 
 
 def test_stuck_motor_1_follows_the_command_without_efficiency():

@@ -222,7 +222,8 @@ def _plot_compare(grid, res_setting, paper_setting, path_base):
     fig, ax = _figure((7.0, 4.2))
     ax.boxplot(data, orientation='horizontal', widths=0.6)
     ax.set_yticks(range(1, len(labels) + 1), labels, fontsize=7)
-    ax.set_xscale('log')
+    if any(v > 0 for d in data for v in d):  # a campaign without events has no delays
+        ax.set_xscale('log')
     ax.set_xlabel('detection delay [s] (log)')
     ax.set_title('detection delays: paper detector and residual detector, same runs',
                  fontsize=9)

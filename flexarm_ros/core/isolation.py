@@ -21,8 +21,9 @@ link 1)**. Their time courses differ (a loss or a stuck motor follows the
 command ``u_1``; a contact, like a bias, does not), but in the closed loop
 the controller answers a contact by moving ``u_1`` against it, so over a
 short window a contact can follow the command too: the time course is
-reported as a hint (``follows``, with the efficiency it implies), not as the
-class. A motor-1 bias and a contact on link 1 are the same near-constant
+reported as a fact (``follows``, with the efficiency a loss would have), not
+as the class (campaigns measure it at chance level for telling the two
+apart). A motor-1 bias and a contact on link 1 are the same near-constant
 torque on joint 1 (the contact's drifts only with ``th_1``). A contact on
 link 2 gives both joints a torque, unless its line of action passes through
 a joint.
@@ -327,6 +328,6 @@ def describe(result):
             f'{result["torque_1"]:+.3f} N m; ')
     if result.get('follows') == 1.0:
         eff = result['efficiency']
-        return text + 'it follows the command: likely a motor-1 fault' + (
-            f', efficiency {eff:.2f}' if math.isfinite(eff) else ', stuck')
-    return text + 'it does not follow the command: a motor-1 bias or a link-1 contact'
+        return text + 'its course follows the command (' + (
+            f'as a loss: efficiency {eff:.2f}' if math.isfinite(eff) else 'as a stuck motor') + ')'
+    return text + 'its course does not follow the command'
