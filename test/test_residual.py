@@ -26,6 +26,8 @@ P = params_scalar(model_params())
 THRESHOLDS = np.array([0.02, 0.012])
 DWELL = 0.05
 ACTIVATION = 2.0
+#: The ideal profile's torque limits: none.
+LIMIT = np.zeros(2)
 RELATIVE = 0.1
 Q_VEL = 1e-3
 Q_DIST = 1e-3
@@ -112,7 +114,7 @@ def test_motor_bias_is_estimated_within_half_a_second():
 
 def _detector():
     return ResidualDetector(P, THRESHOLDS, DWELL, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
-                            RELATIVE, ACTIVATION)
+                            RELATIVE, ACTIVATION, LIMIT)
 
 
 def test_series_equals_the_stateful_detector_step_by_step():
@@ -124,7 +126,8 @@ def test_series_equals_the_stateful_detector_step_by_step():
     bound = np.full((n, 2), np.nan)
     flag = np.zeros(n, dtype=np.int8)
     done = residual_series(t, y, u, DT, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
-                           THRESHOLDS, RELATIVE, DWELL, ACTIVATION, P, d, stat, bound, flag)
+                           THRESHOLDS, RELATIVE, DWELL, ACTIVATION, LIMIT, P, d, stat, bound,
+                           flag)
     assert done == n
     # the simulator runs the same kernel with the config's settings
     assert np.array_equal(d, series['disturbance']) and np.array_equal(flag,
@@ -157,7 +160,7 @@ def test_non_finite_input_raises_and_keeps_the_state(bad):
     flag = np.zeros(5, dtype=np.int8)
     args = (np.full((5, 2), np.nan), np.full(5, np.nan), np.full((5, 2), np.nan), flag)
     assert residual_series(np.arange(5) * DT, yy, uu, DT, det.r_var, Q_VEL, Q_DIST,
-                           THRESHOLDS, RELATIVE, DWELL, ACTIVATION, P, *args) == 3
+                           THRESHOLDS, RELATIVE, DWELL, ACTIVATION, LIMIT, P, *args) == 3
     assert flag.tolist()[3:] == [0, 0]
 
 
@@ -284,3 +287,25 @@ def test_no_decision_before_the_window_is_full():
         assert iso.result['decided'] == 1.0
     iso.update(flag[BACK], stat[BACK], d[BACK], u[BACK], y[BACK], T[BACK])
     assert iso.result['decided'] == 0.0
+
+
+def test_a_saturated_motor_is_not_a_disturbance():
+    """The plant clips the commands at the torque limits; the detector clips them too."""
+    data = dict(BASE, events=[], monitor={'detector': 'residual'},
+                sensors={'profile': 'ideal', 'torque_limit': [0.05, 0.05]})
+    sc = scenario_from_dict(data)
+    series = Simulation.from_scenario(sc).run()
+    t, u = series['t'], series['u']
+    saturated = np.abs(u) > 0.05
+    assert saturated[t > 2.5].any()  # the limit binds after the activation
+    d, flag = series['disturbance'], series['residual_flag']
+    # the filter's start transient decays (1.5e-4 N m left at 3.5 s, measured)
+    assert np.max(np.abs(d[t > 3.5])) < 1e-3 and set(flag[t > 3.5].tolist()) == {2}
+    assert 3 not in flag
+    # without the limit the detector sees the clipped torque as a disturbance
+    det = ResidualDetector(P, THRESHOLDS, DWELL, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
+                           RELATIVE, ACTIVATION)
+    est = np.array([det.update(series['y'][k], u[k], t[k], DT) and det.disturbance
+                    for k in range(t.shape[0])])
+    k = np.flatnonzero(saturated[:, 0] & (t > 3.5))[-1]
+    assert abs(est[k, 0]) > 0.01  # a hundred times the clipped detector's

@@ -46,6 +46,7 @@ from ._jit import njit
 from .model import (_outputs_into, accel, accel_jacobian, coriolis, generalized_input,
                     input_matrix, mass_matrix, output_matrix, solve_mass)
 from .monitor import monitor_update
+from .sensors import _saturate_inplace
 
 __all__ = ['N_AUG', 'STATE_SIZE', 'U_TAU', 'ResidualDetector', 'measurement_variances',
            'residual_detection', 'residual_flag_series', 'residual_flag_update',
@@ -251,17 +252,21 @@ def residual_flag_series(t, stat, threshold, dwell, activation):
 
 
 @njit
-def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, relative, dwell,
-                  activation, p, out):
+def residual_step(state, y, u_cmd, t, dt, r_var, q_vel, q_dist, thresholds, relative, dwell,
+                  activation, torque_limit, p, out):
     """
     Run one step of the detector in place; return its flag (0: the step failed).
 
     ``out`` (5,) receives ``(d_hat_1, d_hat_2, s, b_1, b_2)`` after the update
-    with ``y_k`` (3,) and ``u_k`` (2,) (``b`` the bounds); then the filter
-    predicts under ``u_k`` over ``dt``. ``u_bar`` starts at the first level.
+    with ``y_k`` (3,) and the command ``u_k`` (2,) (``b`` the bounds); then
+    the filter predicts under ``u_k`` over ``dt``. The command is taken
+    saturated at the motors' ``torque_limit`` (2,; 0: none), as the plant
+    applies it: a saturated motor is not a fault. ``u_bar`` starts at the first level.
     On the first call (a fresh state) the filter starts at ``y``. A step
     whose results are not finite leaves ``state`` as it was and returns 0.
     """
+    u = u_cmd.copy()
+    _saturate_inplace(u, torque_limit)
     if state[_MON + 2] == 0.0:
         residual_init(state, y)
     z = state[:N_AUG].copy()
@@ -301,7 +306,7 @@ def residual_step(state, y, u, t, dt, r_var, q_vel, q_dist, thresholds, relative
 
 @njit
 def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, relative, dwell,
-                    activation, p, out_d, out_s, out_b, out_flag):
+                    activation, torque_limit, p, out_d, out_s, out_b, out_flag):
     """
     Run the detector over a run's samples; return the number of steps done.
 
@@ -324,7 +329,7 @@ def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, relative, dwe
         if not ok:
             return k
         flag = residual_step(state, y[k], u[k], t[k], dt, r_var, q_vel, q_dist, thresholds,
-                             relative, dwell, activation, p, res)
+                             relative, dwell, activation, torque_limit, p, res)
         if flag == 0:
             return k
         out_d[k, 0] = res[0]
@@ -356,11 +361,13 @@ class ResidualDetector:
         Growth of the bounds with the low-passed command magnitude (>= 0).
     activation : float, optional
         Least time [s] below the bounds before the first 1 -> 2 switch.
+    torque_limit : sequence of float, optional
+        The motors' saturation [N m] (2,; 0: none), applied to the commands.
 
     """
 
     def __init__(self, params, thresholds, dwell, r_var, velocity_noise, disturbance_noise,
-                 relative=0.0, activation=0.0):
+                 relative=0.0, activation=0.0, torque_limit=(0.0, 0.0)):
         self.params = params
         self.thresholds = np.asarray(thresholds, dtype=float).reshape(2)
         self.r_var = np.asarray(r_var, dtype=float).reshape(3)
@@ -369,6 +376,7 @@ class ResidualDetector:
         self.disturbance_noise = float(disturbance_noise)
         self.relative = float(relative)
         self.activation = float(activation)
+        self.torque_limit = np.asarray(torque_limit, dtype=float).reshape(2)
         if not (np.all(np.isfinite(self.thresholds)) and np.all(self.thresholds > 0.0)):
             raise ValueError(f'thresholds: must be finite and > 0, got {thresholds!r}')
         self.out = np.zeros(5)
@@ -397,8 +405,8 @@ class ResidualDetector:
             raise ValueError('residual detector: non-finite sample or command; state unchanged')
         flag = residual_step(self.state, y, u, float(t), float(dt), self.r_var,
                              self.velocity_noise, self.disturbance_noise, self.thresholds,
-                             self.relative, self.dwell, self.activation, self.params,
-                             self.out)
+                             self.relative, self.dwell, self.activation, self.torque_limit,
+                             self.params, self.out)
         if flag == 0:
             raise ValueError('residual detector: the step left the finite numbers; '
                              'state unchanged')
@@ -420,7 +428,8 @@ def residual_detection(t, y, u, dt, p, monitor, sensors):
     monitor : MonitorConfig
         The scenario's monitor section (``residual_*``).
     sensors : SensorConfig
-        The scenario's sensors (``encoder_cpr``, ``tip_noise_std``).
+        The scenario's sensors (``encoder_cpr``, ``tip_noise_std``,
+        ``torque_limit``).
 
     Returns
     -------
@@ -444,8 +453,8 @@ def residual_detection(t, y, u, dt, p, monitor, sensors):
     u = np.ascontiguousarray(u, dtype=float)
     residual_series(t, y, u, float(dt), r_var, monitor.residual_velocity_noise,
                     monitor.residual_disturbance_noise, thresholds, monitor.residual_relative,
-                    monitor.residual_dwell, monitor.residual_activation, p, d, stat, bound,
-                    flag)
+                    monitor.residual_dwell, monitor.residual_activation,
+                    np.asarray(sensors.torque_limit, dtype=float), p, d, stat, bound, flag)
     rows = isolation_series(t, flag, stat, d, u, y, monitor.residual_window, thresholds, RATIO,
                             MIN_SLOPE, MIN_FIT, p)
     return {'disturbance': d, 'residual_stat': stat, 'residual_bound': bound,

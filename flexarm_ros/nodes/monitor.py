@@ -155,7 +155,7 @@ class MonitorNode(FlexarmNode):
             measurement_variances(values['sensors.encoder_cpr'], values['sensors.tip_noise_std']),
             values['monitor.residual_velocity_noise'],
             values['monitor.residual_disturbance_noise'], values['monitor.residual_relative'],
-            values['monitor.residual_activation'])
+            values['monitor.residual_activation'], values['sensors.torque_limit'])
         return detector, Isolator(p, thresholds, values['monitor.residual_window'])
 
     def _start_residual(self):

@@ -202,7 +202,7 @@ SETTINGS = (
             lo=0.0, hi=1.0, nodes=('plant', 'monitor'), scenario='sensors.tip_noise_std'),
     Setting('sensors.torque_limit', SENSOR_PROFILES['ideal']['torque_limit'],
             'Motor torque saturation per motor; 0 = none', unit='N m', lo=0.0, length=2,
-            nodes=('plant',), scenario='sensors.torque_limit'),
+            nodes=('plant', 'monitor'), scenario='sensors.torque_limit'),
     Setting('sensors.command_timeout', SENSOR_PROFILES['ideal']['command_timeout'],
             'Realtime: zero the motor torques when no command arrived for this long; '
             '0 = never', unit='s', lo=0.0, hi=MAX_DURATION, nodes=('plant',),
