@@ -85,7 +85,8 @@ def test_scenario_parameters_of_a_scenario():
     assert per_node['controller']['reference.omega'] == [0.05 * math.pi, 0.1 * math.pi]
     monitor = {f'monitor.{key}': value for key, value in scen.monitor.to_dict().items()}
     monitor.update({'sensors.encoder_cpr': scen.sensors.encoder_cpr,
-                    'sensors.tip_noise_std': scen.sensors.tip_noise_std, 'dt': scen.dt})
+                    'sensors.tip_noise_std': scen.sensors.tip_noise_std,
+                    'sensors.torque_limit': scen.sensors.torque_limit, 'dt': scen.dt})
     # the residual detector's model: the observer's
     monitor.update({f'model.{key}': value for key, value in scen.model_values.items()})
     assert per_node['monitor'] == {key: list(value) if isinstance(value, tuple) else value
