@@ -18,9 +18,10 @@ from flexarm_ros.core.scenario import scenario_from_dict
 from flexarm_ros.core.simulator import Simulation
 
 SPEC = {
-    'name': 'tinyres', 'base': 'actuator_fault', 'runs': 4, 'seed': 11, 'duration': 5.0,
+    'name': 'tinyres', 'base': 'actuator_fault', 'runs': 4, 'seed': 11, 'duration': 6.0,
+    # the events after the residual detector's 2 s activation (and its start transient)
     'events': {'kinds': {'none': 1, 'actuator_fault': 1, 'collision': 1},
-               'start': [2.5, 3.0],
+               'start': [3.5, 4.0],
                'actuator_fault': {'modes': ['bias'], 'bias': [0.4, 0.6]},
                'collision': {'duration': [0.5, 1.0], 'force': [2.0, 3.0]}},
     'detector': {'threshold': [0.05], 'dwell': [1.5]},

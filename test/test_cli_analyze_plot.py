@@ -136,7 +136,9 @@ def residual_fault(tmp_path_factory):
     """Run the shortened fault with both detectors: bag, summary and series of flexarm-sim."""
     base = tmp_path_factory.mktemp('residual')
     bag = base / 'fault.mcap'
-    rc = sim_main(['actuator_fault', *OVERRIDES, '-p', 'monitor.detector=both', '--record',
+    # the residual detector active before the fault at 2.5 s: a shorter activation
+    rc = sim_main(['actuator_fault', *OVERRIDES, '-p', 'monitor.detector=both', '-p',
+                   'monitor.residual_activation=0.5', '--record',
                    str(bag), '--quiet', '--summary', str(base / 'sim.json'), '--save',
                    str(base / 'sim.npz')])
     assert rc == 0
@@ -172,8 +174,9 @@ def test_analyze_reruns_the_residual_detector(residual_fault, capsys):
 def test_analyze_residual_detector_on_a_paper_bag(fault, residual_fault, tmp_path):
     """The inputs do not depend on the detector: the re-run equals the run with both."""
     out = tmp_path / 'r.json'
-    assert analyze_main([str(fault['bag']), '-p', 'monitor.detector=residual', '--summary',
-                         str(out), '--quiet']) == 0
+    assert analyze_main([str(fault['bag']), '-p', 'monitor.detector=residual', '-p',
+                         'monitor.residual_activation=0.5', '--summary', str(out),
+                         '--quiet']) == 0
     summary = json.loads(out.read_text())
     assert summary['residual'] == residual_fault['summary']['residual']
     assert 'recorded_residual_detector' not in summary
@@ -190,7 +193,8 @@ def test_analyze_residual_override_differs_from_the_recording(residual_fault, tm
     summary = json.loads(out.read_text())
     switches = summary['residual']['flag_switches']
     recorded = residual_fault['summary']['residual']['flag_switches']
-    assert switches[0]['t'] == pytest.approx(recorded[0]['t'] + 1.0 - 0.05, abs=0.05)
+    # the first 1 -> 2 needs max(dwell, activation): 1 s instead of the recording's 0.5 s
+    assert switches[0]['t'] == pytest.approx(recorded[0]['t'] + 1.0 - 0.5, abs=0.05)
     rec = summary['recorded_residual_detector']
     assert rec['flag_switches_equal'] is False and rec['flag_mismatches'] > 0
     assert rec['max_abs_disturbance_diff'] == 0.0  # the dwell does not change d_hat
