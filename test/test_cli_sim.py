@@ -127,7 +127,9 @@ def test_csv_header_rows_and_values(run_dir):
 
 @pytest.mark.parametrize('fmt, magic', [('png', b'\x89PNG'), ('svg', b'<?xml')])
 def test_plots_written(run_dir, fmt, magic):
-    for fig in FIGURES:
+    # the residual detector's figure needs its series (monitor.detector residual or both)
+    assert not (run_dir / 'plots' / f'short_residual.{fmt}').exists()
+    for fig in (f for f in FIGURES if f != 'residual'):
         path = run_dir / 'plots' / f'short_{fig}.{fmt}'
         assert path.is_file(), path
         assert path.stat().st_size > 1000

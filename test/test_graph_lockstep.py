@@ -223,7 +223,8 @@ def test_one_graph_matches_the_offline_run(ros, cleanup, tmp_path, record_proper
 
 def test_residual_detector_matches_the_offline_run(ros, cleanup, tmp_path):
     """The monitor's d_hat, residual flag and isolation equal the offline series."""
-    sc = _scenario(*OVERRIDES, 'monitor.detector=both')
+    # a short activation: the flag reaches 2 before the fault at 1 s
+    sc = _scenario(*OVERRIDES, 'monitor.detector=both', 'monitor.residual_activation=0.2')
     ref = offline(sc)
     assert set(ref['residual_flag'].tolist()) == {1, 2, 3} and len(ref['isolation'])
     graph = Graph(ros, sc, tmp_path / 'graph.yaml', extra={

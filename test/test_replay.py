@@ -62,7 +62,8 @@ DEEP_BEST_EFFORT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10000,
                               reliability=ReliabilityPolicy.BEST_EFFORT)
 #: The re-diagnosis run: the shortened fault of test_graph_lockstep (flag 1 -> 2 -> 3),
 #: with both detectors (the residual one and its isolation publish too).
-FAULT = ['duration=2.0', 'events[0].start=1.0', 'monitor.dwell=0.2', 'monitor.detector=both']
+FAULT = ['duration=2.0', 'events[0].start=1.0', 'monitor.dwell=0.2', 'monitor.detector=both',
+         'monitor.residual_activation=0.2']
 #: What the re-diagnosis replays (relative to the recorded namespace).
 INPUTS = ['encoders', 'tip_deflection/stamped', 'torque_command', 'reference']
 
