@@ -16,7 +16,8 @@ fi
 mkdir -p "$OUT"
 for scenario in nominal actuator_fault collisions; do
     echo "=== $scenario"
-    "$VENV/bin/flexarm-sim" "$scenario" --summary "$OUT/$scenario.json" \
+    # both detectors: the paper's monitor (unchanged) and the residual detector beside it
+    "$VENV/bin/flexarm-sim" "$scenario" -p monitor.detector=both --summary "$OUT/$scenario.json" \
         --save "$OUT/$scenario.npz" --plot "$OUT/$scenario" --record "$OUT/$scenario.mcap"
     "$VENV/bin/flexarm-plot" "$OUT/$scenario.mcap" --out "$OUT/$scenario-from-bag" --quiet
 done
