@@ -144,12 +144,16 @@ def test_node_process_spins_and_exits_cleanly_on_signals(ros, cleanup, executor,
         wait_for(lambda: pub.get_subscription_count() >= 1, 30.0, 'the controller to subscribe')
         wait_for(lambda: probe.count_publishers(f'{ns}/torque_command') >= 1, 10.0,
                  'the torque publisher')
-        # the node answers (its executor spins), then stops on the signal
+        # the node answers (its executor spins), then stops on the signal. Each sample is a
+        # new one: the controller answers a stamp once, and its first answers may go out
+        # before its writer has matched the probe's reader (a lost answer under load)
         deadline = time.monotonic() + 10.0
+        sent = []
         while not got and time.monotonic() < deadline:
-            pub.publish(joint_state(stamp_from_ns(1_000_000), JOINTS, (0.1, 0.2), (0.0, 0.0)))
+            sent.append((len(sent) + 1) * 1_000_000)
+            pub.publish(joint_state(stamp_from_ns(sent[-1]), JOINTS, (0.1, 0.2), (0.0, 0.0)))
             time.sleep(0.05)
-        assert got and ns_from_stamp(got[0].header.stamp) == 1_000_000
+        assert got and ns_from_stamp(got[0].header.stamp) in sent
         assert len(got[0].effort) == 2 and all(math.isfinite(v) for v in got[0].effort)
         proc.send_signal(sig)
         out, _ = proc.communicate(timeout=15.0)
