@@ -309,3 +309,17 @@ def test_a_saturated_motor_is_not_a_disturbance():
                     for k in range(t.shape[0])])
     k = np.flatnonzero(saturated[:, 0] & (t > 3.5))[-1]
     assert abs(est[k, 0]) > 0.01  # a hundred times the clipped detector's
+
+
+def test_configure_takes_every_setting_and_keeps_the_filter():
+    det = _detector()
+    y, u = np.array([0.3, -0.2, 0.01]), np.array([0.5, -0.1])
+    for k in range(20):
+        det.update(y, u, k * DT, DT)
+    state = det.state.copy()
+    other = ResidualDetector(P, 2 * THRESHOLDS, 0.3, 2 * measurement_variances(0, 0.0),
+                             2 * Q_VEL, 2 * Q_DIST, 0.2, 1.0, (1.0, 0.5))
+    det.configure(other)
+    for name in ResidualDetector.SETTINGS:
+        assert np.array_equal(getattr(det, name), getattr(other, name)), name
+    assert np.array_equal(det.state, state, equal_nan=True)

@@ -157,7 +157,9 @@ def residual_figures(series, scenario, sim, facts, scales, dwells, attribution_w
     t = np.ascontiguousarray(series['t'], dtype=float)
     p = params_scalar(sim.p)
     mon = scenario.monitor
-    det = residual_detection(t, series['y'], series['u'], scenario.dt, p, mon, scenario.sensors)
+    # a run with the residual detector has its series already (the same call)
+    det = series if 'residual_stat' in series else residual_detection(
+        t, series['y'], series['u'], scenario.dt, p, mon, scenario.sensors)
     d, stat = det['disturbance'], det['residual_stat']
     y = np.ascontiguousarray(series['y'], dtype=float)
     u = np.ascontiguousarray(series['u'], dtype=float)

@@ -48,10 +48,14 @@ from .model import (_outputs_into, accel, accel_jacobian, coriolis, generalized_
 from .monitor import monitor_update
 from .sensors import _saturate_inplace
 
-__all__ = ['N_AUG', 'STATE_SIZE', 'U_TAU', 'ResidualDetector', 'measurement_variances',
+__all__ = ['DETECTORS', 'N_AUG', 'RESIDUAL_DETECTORS', 'STATE_SIZE', 'U_TAU', 'ResidualDetector',
+           'measurement_variances',
            'residual_detection', 'residual_flag_series', 'residual_flag_update',
            'residual_init', 'residual_series', 'residual_step']
 
+#: The choices of ``monitor.detector``, and those that run the residual detector.
+DETECTORS = ('paper', 'residual', 'both')
+RESIDUAL_DETECTORS = ('residual', 'both')
 #: Size of the augmented state ``(q, qdot, d)``.
 N_AUG = 10
 _P0 = 10
@@ -381,6 +385,15 @@ class ResidualDetector:
             raise ValueError(f'thresholds: must be finite and > 0, got {thresholds!r}')
         self.out = np.zeros(5)
         self.reset()
+
+    #: The settings :meth:`configure` takes over (the model, the filter and the flag's).
+    SETTINGS = ('params', 'thresholds', 'r_var', 'dwell', 'velocity_noise', 'disturbance_noise',
+                'relative', 'activation', 'torque_limit')
+
+    def configure(self, other):
+        """Take the settings of the detector ``other``, keeping the filter's state."""
+        for name in self.SETTINGS:
+            setattr(self, name, getattr(other, name))
 
     def reset(self):
         """Forget everything: the next sample starts the filter again."""

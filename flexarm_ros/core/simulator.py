@@ -44,7 +44,7 @@ from .observer import _observer_step_ws, _observer_workspace, FIELDS
 from .params import params_scalar
 from .perturbations import perturbations_from_events, PerturbationSet
 from .plant import _plant_step_into
-from .residual import residual_detection
+from .residual import residual_detection, RESIDUAL_DETECTORS
 from .sensors import _sense_into, SensorModel
 
 __all__ = ['MEMORY_FRACTION', 'MEMORY_LIMIT_ENV', 'MemoryLimitError', 'RESIDUAL_SERIES',
@@ -60,8 +60,6 @@ SERIES = {
 #: The per-sample series of the residual detector (added with ``monitor.detector``
 #: ``residual`` or ``both``): ``d_hat`` [N m], its statistic and its flag.
 RESIDUAL_SERIES = {'disturbance': (2,), 'residual_stat': (), 'residual_flag': ()}
-#: Detectors that add :data:`RESIDUAL_SERIES`.
-RESIDUAL_DETECTORS = ('residual', 'both')
 
 
 #: Bytes per value of each series (float64 but for ``flag`` int8 and ``dls`` bool).

@@ -67,7 +67,8 @@ from flexarm_ros.core.isolation import describe, Isolator
 from flexarm_ros.core.monitor import Monitor
 from flexarm_ros.core.pairing import HOLD, RESTART, StampBuffer, StreamGuard
 from flexarm_ros.core.params import params_scalar
-from flexarm_ros.core.residual import measurement_variances, ResidualDetector
+from flexarm_ros.core.residual import (measurement_variances, RESIDUAL_DETECTORS,
+                                       ResidualDetector)
 from flexarm_ros.nodes.common import FlexarmNode, node_specs, run, ViewerCopy
 from flexarm_ros.nodes.params import check_model
 
@@ -84,8 +85,6 @@ _MAX_PENDING = 1000
 _WARN_THROTTLE = 1.0
 _MEAS, _EST = 'measured', 'estimated'
 _TIP, _CMD = 'tip', 'command'
-#: Detectors that run the residual detector.
-RESIDUAL_DETECTORS = ('residual', 'both')
 #: ``torque_command``: reliable like its publisher, keep last 1000.
 COMMAND_INPUT_QOS = COMMAND_PUB_QOS
 #: Wall time without estimates after which a new writer's estimates are a restarted
@@ -163,9 +162,11 @@ class MonitorNode(FlexarmNode):
         values = self.param_values
         self.dt = float(values['dt'])
         self.residual, self.isolator = self._build_residual(values)
-        scratch, iso = self._build_residual(values)
-        y, u = np.zeros(3), np.zeros(2)
-        iso.update(scratch.update(y, u, 0.0, self.dt), 0.0, scratch.disturbance, u, y, 0.0)
+        y, u = np.zeros(3), np.zeros(2)  # compile the kernels, then start afresh
+        self.isolator.update(self.residual.update(y, u, 0.0, self.dt), 0.0,
+                             self.residual.disturbance, u, y, 0.0)
+        self.residual.reset()
+        self.isolator.reset()
         self.residual_samples = 0
         self.decisions = 0
         self._res_last_ns = None
@@ -207,8 +208,8 @@ class MonitorNode(FlexarmNode):
         self.monitor.dwell = self.param_values['monitor.dwell']
         if self.residual is not None:
             fresh, iso = self._build_residual(self.param_values)
-            for name in ('thresholds', 'dwell', 'r_var', 'velocity_noise', 'disturbance_noise'):
-                setattr(self.residual, name, getattr(fresh, name))
+            self.residual.configure(fresh)
+            self.isolator.params = iso.params
             self.isolator.thresholds = iso.thresholds
             self.isolator.window = iso.window
         for guard in self.stream_guards.values():

@@ -20,6 +20,7 @@ from flexarm_ros.core.integrators import INTEGRATORS
 from flexarm_ros.core.observer import FIELDS
 from flexarm_ros.core.params import MODEL_KEYS, NONNEGATIVE_MODEL_KEYS, POSITIVE_MODEL_KEYS
 from flexarm_ros.core.perturbations import FAULT_MODES as _FAULT_CODES, MAPPINGS as _MAP_CODES
+from flexarm_ros.core.residual import DETECTORS
 from flexarm_ros.core.sensors import PROFILES
 from flexarm_ros.schema.setting import Setting
 
@@ -59,8 +60,7 @@ _INT_MAX = 2 ** 31 - 1
 #: The loop nodes a scenario configures (keys of :func:`flexarm_ros.schema.scenario_parameters`).
 NODE_NAMES = ('plant', 'observer', 'controller', 'monitor')
 CLOCK_MODES = ('lockstep', 'realtime')
-#: The monitor's detectors (``monitor.detector``).
-DETECTORS = ('paper', 'residual', 'both')
+
 FAULT_MODES = tuple(_FAULT_CODES)
 MAPPINGS = tuple(_MAP_CODES)
 EVENT_TYPES = ('actuator_fault', 'collision')
