@@ -34,8 +34,9 @@
       threshold: 0.05    # epsilon bar [rad^2]
       dwell: 1.5         # t_d [s]
       detector: paper    # paper | residual | both (the residual detector and isolation)
-      residual_threshold: [0.02, 0.012]  # constant part of the bounds [N m] (campaign residual_floor)
+      residual_threshold: [0.008, 0.012]  # constant part of the bounds [N m] (campaign residual_floor)
       residual_relative: 0.1             # bound = threshold + relative x low-passed |u|
+      residual_elastic: [0.01, 0.0]      # + elastic x low-passed |k delta| (campaign residual_design)
       residual_dwell: 0.05               # [s]
       residual_activation: 2.0           # least time below the bounds before the first 1 -> 2 [s]
       residual_window: 0.5               # isolation window [s]

@@ -17,18 +17,19 @@ from flexarm_ros.core.isolation import (
 from flexarm_ros.core.model import rigid_point_jacobian
 from flexarm_ros.core.params import model_params, params_scalar
 from flexarm_ros.core.residual import (
-    _field, _jacobian, measurement_variances, N_AUG, residual_series, ResidualDetector)
+    _field, _jacobian, measurement_variances, N_AUG, residual_series, ResidualDetector, U_TAU)
 from flexarm_ros.core.scenario import scenario_from_dict
 from flexarm_ros.core.simulator import Simulation
 
 P = params_scalar(model_params())
 #: The detector's settings of config/flexarm.yaml.
-THRESHOLDS = np.array([0.02, 0.012])
+THRESHOLDS = np.array([0.008, 0.012])
 DWELL = 0.05
 ACTIVATION = 2.0
 #: The ideal profile's torque limits: none.
 LIMIT = np.zeros(2)
 RELATIVE = 0.1
+ELASTIC = np.array([0.01, 0.0])
 Q_VEL = 1e-3
 Q_DIST = 1e-3
 DT = 1e-3
@@ -98,8 +99,13 @@ def test_motor_bias_is_estimated_within_half_a_second():
     0.063 N m left 0.5 s after the step). Measured max |d_hat - (0.2, 0)| over 3.5-5 s:
     (1.0e-5, 2.1e-5) N m; 1e-4 leaves a 5x margin, and d_hat is within
     5e-7 N m of zero before the bias (the margin 1e-5: 20x).
+
+    The bounds are the constant and command parts only (``residual_elastic``
+    0): the bias makes this loop whip its forearm by 4.8 s, and the elastic
+    term (:func:`test_elastic_term_is_the_low_passed_modal_force_of_the_estimate`)
+    would then widen the bound on joint 1 past 0.2 N m and clear the flag.
     """
-    series = _run([BIAS], residual_disturbance_noise=0.1)
+    series = _run([BIAS], residual_disturbance_noise=0.1, residual_elastic=[0.0, 0.0])
     t, d = series['t'], series['disturbance']
     after = t >= 3.5
     assert np.max(np.abs(d[after] - [0.2, 0.0])) < 1e-4
@@ -114,7 +120,7 @@ def test_motor_bias_is_estimated_within_half_a_second():
 
 def _detector():
     return ResidualDetector(P, THRESHOLDS, DWELL, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
-                            RELATIVE, ACTIVATION, LIMIT)
+                            RELATIVE, ACTIVATION, LIMIT, ELASTIC)
 
 
 def test_series_equals_the_stateful_detector_step_by_step():
@@ -126,8 +132,8 @@ def test_series_equals_the_stateful_detector_step_by_step():
     bound = np.full((n, 2), np.nan)
     flag = np.zeros(n, dtype=np.int8)
     done = residual_series(t, y, u, DT, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
-                           THRESHOLDS, RELATIVE, DWELL, ACTIVATION, LIMIT, P, d, stat, bound,
-                           flag)
+                           THRESHOLDS, RELATIVE, ELASTIC, DWELL, ACTIVATION, LIMIT, P, d, stat,
+                           bound, flag)
     assert done == n
     # the simulator runs the same kernel with the config's settings
     assert np.array_equal(d, series['disturbance']) and np.array_equal(flag,
@@ -137,6 +143,46 @@ def test_series_equals_the_stateful_detector_step_by_step():
         assert det.update(y[k], u[k], t[k], DT) == flag[k]
         assert np.array_equal(det.out, np.r_[d[k], stat[k], bound[k]]), k
     assert det.flag == flag[-1]
+
+
+def test_elastic_term_is_the_low_passed_modal_force_of_the_estimate():
+    """
+    The bounds grow by ``elastic_i m_bar``; the filter and ``d_hat`` do not change.
+
+    ``m_bar`` is checked against the same low-pass of ``|k_1 delta_1| +
+    |k_2 delta_2|`` computed from the plant's true modal coordinates: with
+    exact sensors the estimate follows them (within 2 % of the level, or
+    1e-3 N m, measured 0.15 % of levels up to 3 after 3 s of the nominal
+    run), once the filter's start is over.
+    """
+    series = _run([], residual_elastic=[0.0, 0.0])
+    t, y, u = series['t'], series['y'], series['u']
+    n = t.shape[0]
+    outs = {}
+    for elastic in ((0.0, 0.0), (0.03, 0.02)):
+        arrays = (np.full((n, 2), np.nan), np.full(n, np.nan), np.full((n, 2), np.nan),
+                  np.zeros(n, dtype=np.int8))
+        assert residual_series(t, y, u, DT, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
+                               THRESHOLDS, RELATIVE, np.array(elastic), DWELL, ACTIVATION,
+                               LIMIT, P, *arrays) == n
+        outs[elastic] = arrays
+    d0, s0, b0, _ = outs[0.0, 0.0]
+    d1, s1, b1, _ = outs[0.03, 0.02]
+    assert np.array_equal(d0, d1) and np.array_equal(b0, series['residual_bound'])
+    growth = b1 - b0
+    assert np.all(growth >= 0.0) and np.all(s1 <= s0)
+    m_bar = growth[:, 0] / 0.03
+    assert np.allclose(growth[:, 1] / 0.02, m_bar, rtol=1e-9, atol=1e-12)
+    x = series['x']
+    level = np.abs(P.k1 * x[:, 2]) + np.abs(P.k2 * x[:, 3])
+    ref = np.empty(n)
+    a = DT / U_TAU
+    ref[0] = level[0]
+    for k in range(1, n):
+        ref[k] = ref[k - 1] + a * (level[k] - ref[k - 1])
+    late = t > 3.0
+    assert np.max(ref[late]) > 0.05  # the modes are excited: the check is not on zeros
+    assert np.all(np.abs(m_bar[late] - ref[late]) < 0.02 * ref[late] + 1e-3)
 
 
 @pytest.mark.parametrize('bad', ['y', 'u'])
@@ -160,7 +206,8 @@ def test_non_finite_input_raises_and_keeps_the_state(bad):
     flag = np.zeros(5, dtype=np.int8)
     args = (np.full((5, 2), np.nan), np.full(5, np.nan), np.full((5, 2), np.nan), flag)
     assert residual_series(np.arange(5) * DT, yy, uu, DT, det.r_var, Q_VEL, Q_DIST,
-                           THRESHOLDS, RELATIVE, DWELL, ACTIVATION, LIMIT, P, *args) == 3
+                           THRESHOLDS, RELATIVE, ELASTIC, DWELL, ACTIVATION, LIMIT, P,
+                           *args) == 3
     assert flag.tolist()[3:] == [0, 0]
 
 
@@ -304,7 +351,7 @@ def test_a_saturated_motor_is_not_a_disturbance():
     assert 3 not in flag
     # without the limit the detector sees the clipped torque as a disturbance
     det = ResidualDetector(P, THRESHOLDS, DWELL, measurement_variances(0, 0.0), Q_VEL, Q_DIST,
-                           RELATIVE, ACTIVATION)
+                           RELATIVE, ACTIVATION, elastic=ELASTIC)
     est = np.array([det.update(series['y'][k], u[k], t[k], DT) and det.disturbance
                     for k in range(t.shape[0])])
     k = np.flatnonzero(saturated[:, 0] & (t > 3.5))[-1]
@@ -318,7 +365,7 @@ def test_configure_takes_every_setting_and_keeps_the_filter():
         det.update(y, u, k * DT, DT)
     state = det.state.copy()
     other = ResidualDetector(P, 2 * THRESHOLDS, 0.3, 2 * measurement_variances(0, 0.0),
-                             2 * Q_VEL, 2 * Q_DIST, 0.2, 1.0, (1.0, 0.5))
+                             2 * Q_VEL, 2 * Q_DIST, 0.2, 1.0, (1.0, 0.5), (0.02, 0.01))
     det.configure(other)
     for name in ResidualDetector.SETTINGS:
         assert np.array_equal(getattr(det, name), getattr(other, name)), name

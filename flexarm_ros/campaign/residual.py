@@ -205,8 +205,9 @@ def _floor(t, d, excess, stat, flag, facts, attribution_window):
     Return the noise floor of a run: its largest values once the flag first left 1.
 
     Outside the event's window: ``residual_max_i`` of ``|d_hat_i|``,
-    ``residual_excess_i`` of ``|d_hat_i| - relative u_bar_i`` (what the
-    constant part of the bound must exceed) and ``residual_stat_max`` of ``s``.
+    ``residual_excess_i`` of ``|d_hat_i| - relative u_bar_i - elastic_i
+    m_bar`` (what the constant part of the bound must exceed) and
+    ``residual_stat_max`` of ``s``.
     """
     keys = ('residual_max_1', 'residual_max_2', 'residual_excess_1', 'residual_excess_2',
             'residual_stat_max')

@@ -3,7 +3,8 @@ The residual detector's part of a campaign report, beside the paper detector.
 
 * its **noise floor**: the largest ``|d_hat_i|`` per run over the nominal
   monitored time (:func:`~flexarm_ros.campaign.residual.residual_figures`),
-  against the thresholds;
+  and the largest excess over the bound's growth, which the thresholds are
+  designed to exceed;
 * its ROC over the scale x dwell grid, and the two detectors side by side at
   their settings (detection rate, false alarms per hour, median delays of
   faults and of collisions);
@@ -115,20 +116,33 @@ def confusion(grid, setting):
 
 
 def _floor_lines(runs):
-    vals = [(r.get('residual_max_1', math.nan), r.get('residual_max_2', math.nan))
-            for r in runs if r['kind'] == 'none']
-    vals = np.array([v for v in vals if all(math.isfinite(x) for x in v)]).reshape(-1, 2)
-    if not vals.size:
-        return [], None
-    out = {'runs': int(vals.shape[0]), 'max': vals.max(0).tolist(),
-           'median': np.median(vals, 0).tolist(), 'p95': np.percentile(vals, 95, 0).tolist()}
-    lines = ['### Noise floor (runs without an event)', '',
-             f"Largest |d_hat| per run over the monitored time, {out['runs']} runs:", '',
-             '| joint | median [N m] | p95 [N m] | max [N m] |', '|---|---|---|---|']
-    for i in range(2):
-        lines.append(f"| {i + 1} | {out['median'][i]:.4f} | {out['p95'][i]:.4f} | "
-                     f"{out['max'][i]:.4f} |")
-    return lines + [''], out
+    """Return the noise floor of the runs without an event: |d_hat|, its excess over the growth."""
+    nominal = [r for r in runs if r['kind'] == 'none']
+    out = None
+    lines = []
+    for key, what in (('residual_max', '|d_hat|'),
+                      ('residual_excess', '|d_hat| less the growth of the bound (relative u_bar '
+                                          '+ elastic m_bar: what the thresholds must exceed)')):
+        vals = [(r.get(f'{key}_1', math.nan), r.get(f'{key}_2', math.nan)) for r in nominal]
+        vals = np.array([v for v in vals if all(math.isfinite(x) for x in v)]).reshape(-1, 2)
+        if not vals.size:
+            continue
+        fig = {'runs': int(vals.shape[0]), 'max': vals.max(0).tolist(),
+               'median': np.median(vals, 0).tolist(), 'p95': np.percentile(vals, 95, 0).tolist(),
+               'p99': np.percentile(vals, 99, 0).tolist()}
+        if out is None:
+            out = fig
+            lines += ['### Noise floor (runs without an event)', '']
+        else:
+            out['excess'] = fig
+        lines += [f"Largest {what} per run over the monitored time, {fig['runs']} runs:", '',
+                  '| joint | median [N m] | p95 [N m] | p99 [N m] | max [N m] |',
+                  '|---|---|---|---|---|']
+        for i in range(2):
+            lines.append(f"| {i + 1} | {fig['median'][i]:.4f} | {fig['p95'][i]:.4f} | "
+                         f"{fig['p99'][i]:.4f} | {fig['max'][i]:.4f} |")
+        lines.append('')
+    return lines, out
 
 
 def _median_delay(grid, detector, setting, kind):

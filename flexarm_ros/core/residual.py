@@ -25,7 +25,14 @@ so the bound grows with ``u_bar_i``, the magnitude of the torques on joint i
 (the command, or the model's inertial and Coriolis/centrifugal terms when
 larger: a fast motion) low-passed with the time constant :data:`U_TAU` (an
 adaptive threshold; a loss of a share ``1 - e > relative`` of the torque
-stays above it). The residual flag runs
+stays above it). The modes add ``elastic_i m_bar``, ``m_bar`` the
+magnitude ``|k_1 delta_1| + |k_2 delta_2|`` of the estimated elastic forces
+low-passed alike: the modal frequencies known within 5 % leave up to 10 %
+of these forces unexplained in the modal rows of (2), and the filter, which
+has only ``G d`` to explain them with, puts a share of them into ``d_hat``
+through the inertial coupling of the modes with the joints. They are large
+when the arm whips (after a collision, the paper's loop may spin it at
+10 rad/s), small in the tracking it was designed for. The residual flag runs
 the paper's three-valued logic on ``s``
 (:func:`~flexarm_ros.core.monitor.monitor_update` with the threshold 1), so
 1 -> 2 needs ``s < 1`` for ``dwell`` (for ``activation`` at least, the first
@@ -35,7 +42,7 @@ over), 3 -> 2 ``s < 1`` for ``dwell``, and 2 -> 3 ``s > 1`` for ``dwell``
 
 The filter state is one float array (:data:`STATE_SIZE`): ``z`` (10), the
 covariance ``P`` (100, row-major), the monitor's ``(flag, since)``, a
-started marker and ``u_bar`` (2); a NaN or infinite update leaves it unchanged.
+started marker, ``u_bar`` (2) and ``m_bar``; a NaN or infinite update leaves it unchanged.
 """
 
 import math
@@ -61,7 +68,7 @@ N_AUG = 10
 _P0 = 10
 _MON = _P0 + N_AUG * N_AUG
 #: Length of the detector's state array.
-STATE_SIZE = _MON + 5
+STATE_SIZE = _MON + 6
 #: Time constant of the low-passed torque magnitude ``u_bar`` [s].
 U_TAU = 0.2
 #: Least measurement variance [rad^2]: (1e-5 rad)^2, for exact sensors.
@@ -106,6 +113,7 @@ def residual_init(state, y):
     state[_MON + 2] = 1.0
     state[_MON + 3] = np.nan
     state[_MON + 4] = np.nan
+    state[_MON + 5] = np.nan
 
 
 @njit
@@ -145,6 +153,19 @@ def _torque_level(z, u, p):
     for i in range(2):
         out[i] = max(abs(u[i]), abs(inertial[i]) + abs(cor[i]))
     return out
+
+
+@njit
+def _elastic_level(z, p):
+    """
+    Magnitude ``|k_1 delta_1| + |k_2 delta_2|`` of the modal elastic forces at ``z``.
+
+    The stiffnesses go as the squares of the modal frequencies: a model
+    within 5 % of the plant's frequencies is within about 10 % of these
+    forces, and that error, in the modal rows of (2), reaches ``d_hat``
+    through the inertial coupling of the modes with the joints.
+    """
+    return abs(p.k1 * z[2]) + abs(p.k2 * z[3])
 
 
 @njit
@@ -256,8 +277,8 @@ def residual_flag_series(t, stat, threshold, dwell, activation):
 
 
 @njit
-def residual_step(state, y, u_cmd, t, dt, r_var, q_vel, q_dist, thresholds, relative, dwell,
-                  activation, torque_limit, p, out):
+def residual_step(state, y, u_cmd, t, dt, r_var, q_vel, q_dist, thresholds, relative, elastic,
+                  dwell, activation, torque_limit, p, out):
     """
     Run one step of the detector in place; return its flag (0: the step failed).
 
@@ -284,8 +305,11 @@ def residual_step(state, y, u_cmd, t, dt, r_var, q_vel, q_dist, thresholds, rela
     for i in range(2):
         prev = state[_MON + 3 + i]
         ubar[i] = level[i] if np.isnan(prev) else prev + a * (level[i] - prev)
-    b0 = thresholds[0] + relative * ubar[0]
-    b1 = thresholds[1] + relative * ubar[1]
+    mlevel = _elastic_level(z, p)
+    prev = state[_MON + 5]
+    mbar = mlevel if np.isnan(prev) else prev + a * (mlevel - prev)
+    b0 = thresholds[0] + relative * ubar[0] + elastic[0] * mbar
+    b1 = thresholds[1] + relative * ubar[1] + elastic[1] * mbar
     stat = max(abs(d0) / b0, abs(d1) / b1)
     _predict(z, pm, u, dt, q_vel, q_dist, p)
     for i in range(N_AUG):
@@ -300,6 +324,7 @@ def residual_step(state, y, u_cmd, t, dt, r_var, q_vel, q_dist, thresholds, rela
     state[_P0:_MON] = pm.ravel()
     state[_MON + 3] = ubar[0]
     state[_MON + 4] = ubar[1]
+    state[_MON + 5] = mbar
     out[0] = d0
     out[1] = d1
     out[2] = stat
@@ -309,7 +334,7 @@ def residual_step(state, y, u_cmd, t, dt, r_var, q_vel, q_dist, thresholds, rela
 
 
 @njit
-def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, relative, dwell,
+def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, relative, elastic, dwell,
                     activation, torque_limit, p, out_d, out_s, out_b, out_flag):
     """
     Run the detector over a run's samples; return the number of steps done.
@@ -333,7 +358,7 @@ def residual_series(t, y, u, dt, r_var, q_vel, q_dist, thresholds, relative, dwe
         if not ok:
             return k
         flag = residual_step(state, y[k], u[k], t[k], dt, r_var, q_vel, q_dist, thresholds,
-                             relative, dwell, activation, torque_limit, p, res)
+                             relative, elastic, dwell, activation, torque_limit, p, res)
         if flag == 0:
             return k
         out_d[k, 0] = res[0]
@@ -363,6 +388,9 @@ class ResidualDetector:
         Process noise intensities, > 0.
     relative : float, optional
         Growth of the bounds with the low-passed command magnitude (>= 0).
+    elastic : sequence of float, optional
+        Growth (2,) of the bounds with the low-passed modal elastic force
+        magnitude ``|k_1 delta_1| + |k_2 delta_2|`` (>= 0).
     activation : float, optional
         Least time [s] below the bounds before the first 1 -> 2 switch.
     torque_limit : sequence of float, optional
@@ -371,7 +399,7 @@ class ResidualDetector:
     """
 
     def __init__(self, params, thresholds, dwell, r_var, velocity_noise, disturbance_noise,
-                 relative=0.0, activation=0.0, torque_limit=(0.0, 0.0)):
+                 relative=0.0, activation=0.0, torque_limit=(0.0, 0.0), elastic=(0.0, 0.0)):
         self.params = params
         self.thresholds = np.asarray(thresholds, dtype=float).reshape(2)
         self.r_var = np.asarray(r_var, dtype=float).reshape(3)
@@ -379,6 +407,7 @@ class ResidualDetector:
         self.velocity_noise = float(velocity_noise)
         self.disturbance_noise = float(disturbance_noise)
         self.relative = float(relative)
+        self.elastic = np.asarray(elastic, dtype=float).reshape(2)
         self.activation = float(activation)
         self.torque_limit = np.asarray(torque_limit, dtype=float).reshape(2)
         if not (np.all(np.isfinite(self.thresholds)) and np.all(self.thresholds > 0.0)):
@@ -388,7 +417,7 @@ class ResidualDetector:
 
     #: The settings :meth:`configure` takes over (the model, the filter and the flag's).
     SETTINGS = ('params', 'thresholds', 'r_var', 'dwell', 'velocity_noise', 'disturbance_noise',
-                'relative', 'activation', 'torque_limit')
+                'relative', 'elastic', 'activation', 'torque_limit')
 
     def configure(self, other):
         """Take the settings of the detector ``other``, keeping the filter's state."""
@@ -418,7 +447,8 @@ class ResidualDetector:
             raise ValueError('residual detector: non-finite sample or command; state unchanged')
         flag = residual_step(self.state, y, u, float(t), float(dt), self.r_var,
                              self.velocity_noise, self.disturbance_noise, self.thresholds,
-                             self.relative, self.dwell, self.activation, self.torque_limit,
+                             self.relative, self.elastic, self.dwell, self.activation,
+                             self.torque_limit,
                              self.params, self.out)
         if flag == 0:
             raise ValueError('residual detector: the step left the finite numbers; '
@@ -466,6 +496,7 @@ def residual_detection(t, y, u, dt, p, monitor, sensors):
     u = np.ascontiguousarray(u, dtype=float)
     residual_series(t, y, u, float(dt), r_var, monitor.residual_velocity_noise,
                     monitor.residual_disturbance_noise, thresholds, monitor.residual_relative,
+                    np.asarray(monitor.residual_elastic, dtype=float),
                     monitor.residual_dwell, monitor.residual_activation,
                     np.asarray(sensors.torque_limit, dtype=float), p, d, stat, bound, flag)
     rows = isolation_series(t, flag, stat, d, u, y, monitor.residual_window, thresholds, RATIO,

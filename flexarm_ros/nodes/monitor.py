@@ -154,7 +154,8 @@ class MonitorNode(FlexarmNode):
             measurement_variances(values['sensors.encoder_cpr'], values['sensors.tip_noise_std']),
             values['monitor.residual_velocity_noise'],
             values['monitor.residual_disturbance_noise'], values['monitor.residual_relative'],
-            values['monitor.residual_activation'], values['sensors.torque_limit'])
+            values['monitor.residual_activation'], values['sensors.torque_limit'],
+            values['monitor.residual_elastic'])
         return detector, Isolator(p, thresholds, values['monitor.residual_window'])
 
     def _start_residual(self):

@@ -289,6 +289,13 @@ SETTINGS = (
             "motor's command (the model's relative error: the bound is threshold + "
             'relative x |u| low-passed)', kind='double', lo=0.0, hi=BIG, nodes=('monitor',),
             scenario='monitor.residual_relative', shared='monitor.residual_relative'),
+    Setting('monitor.residual_elastic', None,
+            'Residual detector: growth of the bounds on |d_1|, |d_2| with the low-passed '
+            'magnitude of the estimated modal elastic forces |k_1 delta_1| + |k_2 delta_2| '
+            "(the modal frequencies' error, which the filter puts partly into d; campaign "
+            'residual_design)', kind='double_array', lo=0.0, hi=BIG, length=2,
+            nodes=('monitor',), scenario='monitor.residual_elastic',
+            shared='monitor.residual_elastic'),
     Setting('monitor.residual_dwell', None,
             'Residual detector: dwell time of its flag switches', unit='s', kind='double',
             lo=0.0, hi=MAX_DURATION, nodes=('monitor',), scenario='monitor.residual_dwell',
