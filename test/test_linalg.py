@@ -18,11 +18,11 @@ import pytest
 
 from flexarm_ros.core import linalg
 from flexarm_ros.core.observer import phi_jacobian
-from flexarm_ros.core.params import model_params
+from flexarm_ros.core.params import model_params, params_scalar
 
 EPS = np.finfo(float).eps
 N = 8
-P = model_params()
+P = params_scalar(model_params())  # the kernels' one parameter type (compiled once)
 
 
 def random_orthogonal(rng, n=N):

@@ -15,7 +15,7 @@ import pytest
 
 from flexarm_ros.core import model
 from flexarm_ros.core._jit import njit
-from flexarm_ros.core.params import FlexarmParams, model_params
+from flexarm_ros.core.params import FlexarmParams, model_params, params_scalar
 from flexarm_ros.core.plant import plant_step
 
 # Numbers of the model note (De Luca et al., CDC 1990), SI units.
@@ -28,8 +28,10 @@ NOTE = {
 W1 = 2.0 * math.pi * NOTE['f1']
 W2 = 2.0 * math.pi * NOTE['f2']
 
-P = model_params()
-P_UNDAMPED = model_params(zeta1=0.0, zeta2=0.0)
+P = params_scalar(model_params())  # the kernels' one parameter type (compiled once)
+#: The same parameters as the named tuple the public wrapper FlexarmModel takes.
+PT = model_params()
+P_UNDAMPED = params_scalar(model_params(zeta1=0.0, zeta2=0.0))
 NO_FAULTS = np.zeros((0, 6))
 NO_COLLISIONS = np.zeros((0, 7))
 NO_LIMIT = np.zeros(2)
@@ -398,7 +400,7 @@ def test_elbow_and_tip(x):
     a = th1 + th2
     o2e = o1 + np.array([l2 * math.cos(a) - w * math.sin(a), l2 * math.sin(a) + w * math.cos(a)])
     np.testing.assert_allclose(model.point(x[:4], 2, 1.0, P), o2e, rtol=1e-13, atol=1e-14)
-    fm = model.FlexarmModel(P)
+    fm = model.FlexarmModel(PT)
     np.testing.assert_allclose(fm.elbow(x[:4]), o1, rtol=1e-14, atol=1e-15)
     np.testing.assert_allclose(fm.tip(x[:4]), o2e, rtol=1e-13, atol=1e-14)
 
@@ -449,7 +451,7 @@ def test_wrapper_values():
 
 def test_wrapper_from_dict():
     fm = model.FlexarmModel(dict(NOTE, zeta1=0.0, zeta2=0.0))
-    assert fm.p == P_UNDAMPED
+    assert fm.p == model_params(zeta1=0.0, zeta2=0.0)
 
 
 @pytest.mark.parametrize('call, match', [
@@ -473,10 +475,10 @@ def test_wrapper_from_dict():
 ])
 def test_wrapper_rejects_bad_input(call, match):
     with pytest.raises(ValueError, match=match):
-        call(model.FlexarmModel(P))
+        call(model.FlexarmModel(PT))
 
 
 def test_wrapper_rejects_bad_params():
     with pytest.raises(TypeError, match='^params: expected FlexarmParams or dict'):
-        model.FlexarmModel(tuple(P))
-    assert isinstance(model.FlexarmModel(P).p, FlexarmParams)
+        model.FlexarmModel(tuple(PT))
+    assert isinstance(model.FlexarmModel(PT).p, FlexarmParams)

@@ -15,7 +15,7 @@ import pytest
 
 from flexarm_ros.core import observer
 from flexarm_ros.core.observer import DriftObserver, observer_rhs, observer_step, phi_jacobian
-from flexarm_ros.core.params import model_params
+from flexarm_ros.core.params import model_params, params_scalar
 from flexarm_ros.core.plant import plant_step
 
 EPS = np.finfo(float).eps
@@ -31,7 +31,7 @@ A1, A2 = NOTE['dphi10'], NOTE['dphi20']
 CY1 = NOTE['phi1e'] / NOTE['l2'] - A1
 CY2 = NOTE['phi2e'] / NOTE['l2'] - A2
 
-P = model_params()
+P = params_scalar(model_params())  # the kernels' one parameter type (compiled once)
 GAMMA = np.array([6.0, 11.0, 6.0, 3.0, 2.0])
 KP = np.array([3.0, 1.0])
 KD = np.array([1.5, 1.0])

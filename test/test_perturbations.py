@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from flexarm_ros.core.model import plant_rhs, point_jacobian
-from flexarm_ros.core.params import model_params
+from flexarm_ros.core.params import model_params, params_scalar
 from flexarm_ros.core.perturbations import (active_collisions, apply_faults, Collision,
                                             collision_force, collision_table, Fault,
                                             FAULT_MODES, fault_table, MAPPINGS,
@@ -20,7 +20,7 @@ from flexarm_ros.core.perturbations import (active_collisions, apply_faults, Col
 from flexarm_ros.core.plant import Plant, plant_step
 from flexarm_ros.core.sensors import PROFILES, quantize, saturate, sense, SensorModel
 
-P = model_params()
+P = params_scalar(model_params())  # the kernels' one parameter type (compiled once)
 L1, L2 = 0.3, 0.7
 A1, A2 = 5.74, 11.64
 PHI1E, PHI2E = -1.446, 1.369

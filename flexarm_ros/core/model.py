@@ -27,7 +27,7 @@ import math
 import numpy as np
 
 from ._jit import njit
-from .params import FlexarmParams, model_params
+from .params import FlexarmParams, model_params, params_scalar
 
 __all__ = [
     'FlexarmModel',
@@ -530,6 +530,8 @@ class FlexarmModel:
         if not isinstance(params, FlexarmParams):
             raise TypeError(f'params: expected FlexarmParams or dict, got {type(params)}')
         self.p = params
+        # the kernels get the record the rest of the suite passes: compiled once, for one type
+        self._k = params_scalar(params)
 
     @property
     def K(self):
@@ -544,53 +546,53 @@ class FlexarmModel:
     @property
     def G(self):
         """Input matrix (4, 2)."""
-        return input_matrix(self.p)
+        return input_matrix(self._k)
 
     def B(self, q):
         """Return the inertia matrix B at ``q``, shape (4, 4)."""
-        return mass_matrix(_vec(q, 4, 'q'), self.p)
+        return mass_matrix(_vec(q, 4, 'q'), self._k)
 
     def dB(self, q):
         """Partial derivatives dB/dq_k stacked as (4, 4, 4)."""
-        return mass_matrix_derivative(_vec(q, 4, 'q'), self.p)
+        return mass_matrix_derivative(_vec(q, 4, 'q'), self._k)
 
     def c(self, q, qd):
         """Return the Coriolis and centrifugal vector c at ``(q, qdot)``, shape (4,)."""
-        return coriolis(_vec(q, 4, 'q'), _vec(qd, 4, 'qd'), self.p)
+        return coriolis(_vec(q, 4, 'q'), _vec(qd, 4, 'qd'), self._k)
 
     def h(self, x):
         """Return the outputs (theta_c1, theta_c2, y_tip) (3,)."""
-        return outputs(_vec(x, 8, 'x'), self.p)
+        return outputs(_vec(x, 8, 'x'), self._k)
 
     def forward_dynamics(self, x, u, tau_ext=None):
         """State derivative for motor torques ``u`` (2,) and an external generalized force (4,)."""
         x = _vec(x, 8, 'x')
-        tau = generalized_input(_vec(u, 2, 'u'), self.p)
+        tau = generalized_input(_vec(u, 2, 'u'), self._k)
         if tau_ext is not None:
             tau = tau + _vec(tau_ext, 4, 'tau_ext')
-        return plant_rhs(x, tau, self.p)
+        return plant_rhs(x, tau, self._k)
 
     def energy(self, x):
         """Mechanical energy [J]."""
-        return energy(_vec(x, 8, 'x'), self.p)
+        return energy(_vec(x, 8, 'x'), self._k)
 
     def elbow(self, q):
         """Elbow O1 (2,)."""
-        return point(_vec(q, 4, 'q'), 1, 1.0, self.p)
+        return point(_vec(q, 4, 'q'), 1, 1.0, self._k)
 
     def tip(self, q):
         """Deformed tip O2e (2,)."""
-        return point(_vec(q, 4, 'q'), 2, 1.0, self.p)
+        return point(_vec(q, 4, 'q'), 2, 1.0, self._k)
 
     def point(self, q, link, s):
         """Point at fraction s of link 1 or 2 (2,)."""
         _check_link(link, s)
-        return point(_vec(q, 4, 'q'), int(link), float(s), self.p)
+        return point(_vec(q, 4, 'q'), int(link), float(s), self._k)
 
     def point_jacobian(self, q, link, s):
         """Jacobian dP/dq (2, 4) of :meth:`point`."""
         _check_link(link, s)
-        return point_jacobian(_vec(q, 4, 'q'), int(link), float(s), self.p)
+        return point_jacobian(_vec(q, 4, 'q'), int(link), float(s), self._k)
 
 
 def _check_link(link, s):
