@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+import types
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
@@ -19,10 +20,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 
 from flexarm_ros.core.monitor import Monitor
+from flexarm_ros.nodes import monitor as monitor_module
 from flexarm_ros.nodes.common import (
     COMMAND_QOS, DIAGNOSTICS_QOS, joint_state, JOINTS, ns_from_stamp, SENSOR_QOS, stamp_from_ns,
     stamp_ns)
-from flexarm_ros.nodes.monitor import MonitorNode, RESTART_GAP
+from flexarm_ros.nodes.monitor import MonitorNode, RESTART_GAP, RESUMED_WINDOW
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DT = 1e-3
@@ -203,6 +205,46 @@ def test_new_estimate_writer_resets_to_flag_1(ros, ns, cleanup):
                                              'monitor not active', 'normal operation']
     values = {kv.key: kv.value for kv in statuses[2].values}
     assert values['flag'] == '1' and values['resets'] == '1'
+
+
+def test_a_new_writer_whose_matched_event_comes_after_its_samples_resets(ros, ns, cleanup,
+                                                                         monkeypatch):
+    """
+    The matched event and the data are dispatched apart: the event may follow the samples.
+
+    Estimates that resume after a gap, then a new writer's event within
+    RESUMED_WINDOW: a restart. The same event after the window waits for the
+    next gap; one while the stream goes on without a gap changes nothing.
+    """
+    _, mon = _setup(ros, ns)
+    wall = [100.0]
+    monkeypatch.setattr(monitor_module.time, 'monotonic', lambda: wall[0])
+    monkeypatch.setattr(mon, '_store', lambda *args: None)  # the order is the subject here
+
+    def sample(after):
+        wall[0] += after
+        mon.estimated_encoders_callback(b'')
+
+    def matched():
+        mon.estimates_matched_callback(
+            types.SimpleNamespace(total_count=mon.estimate_publishers + 1))
+    for _ in range(3):
+        sample(0.001)
+    sample(RESTART_GAP + 0.5)  # the old observer died; the new one's samples come first
+    sample(0.001)
+    assert mon.resets == 0
+    matched()
+    assert mon.resets == 1
+    sample(0.001)
+    sample(RESTART_GAP + 0.5)
+    for _ in range(int(RESUMED_WINDOW / 0.1) + 10):  # the stream goes on past the window:
+        sample(0.1)
+    matched()  # an event this late is not that writer's
+    assert mon.resets == 1 and mon._new_writer  # the rule of the next gap decides
+    sample(0.001)  # the stream goes on...
+    matched()  # ...and a writer appears, no gap for RESUMED_WINDOW: not a restart
+    sample(0.001)
+    assert mon.resets == 1 and not mon._new_writer
 
 
 def test_stray_estimate_does_not_reset(ros, ns, cleanup):

@@ -19,6 +19,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 
 from diagnostic_msgs.msg import DiagnosticArray
 import pytest
@@ -159,6 +160,24 @@ def test_a_late_publisher_is_discovered(ros, cleanup, tmp_path):
     for k in range(3):
         late.publish(Float64(data=float(k)))
     wait_for(lambda: rec.received_counts()[f'{ns}/late'] == 3, 5.0, 'the messages')
+    # the status counts the topics not matched yet with every publisher (flexarm-run waits
+    # for 0), and goes out at once when that count changes
+    wait_for(lambda: rec.unmatched_topics() == [], 5.0, 'every subscription matched')
+    assert rec.status_values()['unmatched'] == 0
+    sent = []
+    rec.publish_status = lambda level, message, values: sent.append(values)
+    real = rec._records[f'{ns}/late'].subscription
+    rec._records[f'{ns}/late'].subscription = types.SimpleNamespace(
+        get_publisher_count=lambda: 0)  # its publisher not matched (as early in a start)
+    assert rec.unmatched_topics() == [f'{ns}/late']
+    rec.discovery_callback()
+    assert sent and sent[-1]['unmatched'] == 1
+    rec._records[f'{ns}/late'].subscription = real
+    rec.discovery_callback()
+    assert len(sent) == 2 and sent[-1]['unmatched'] == 0
+    rec.discovery_callback()
+    assert len(sent) == 2  # no change, no extra status
+    del rec.publish_status
     ros.remove(rec)
     with open_bag(path) as bag:
         assert [bag.decode(m).data for m in bag.messages(topics=[f'{ns}/late'])] == [

@@ -26,6 +26,7 @@ import subprocess
 import sys
 import threading
 import time
+import types
 
 import numpy as np
 import pytest
@@ -208,6 +209,43 @@ def test_record_path_is_checked(tmp_path):
     when = datetime.datetime(2024, 5, 6, 7, 8, 9)
     assert default_record_path('my fault/1', str(tmp_path), when) == str(
         tmp_path / 'flexarm_my_fault_1_20240506_070809.mcap')
+
+
+class _GraphView:
+    """The collector's graph view and recorder status, as :class:`Recording` asks them."""
+
+    def __init__(self, ns, topics, recorder_status):
+        self.topics = topics
+        self.recorder_status = recorder_status
+        self.ns = ns
+
+    def get_topic_names_and_types(self):
+        return [(name, ['t']) for name in self.topics]
+
+    def get_publishers_info_by_topic(self, name):
+        return [types.SimpleNamespace(node_name=node, node_namespace=self.ns)
+                for node in self.topics[name]]
+
+
+def test_a_recorder_process_counts_once_its_status_reports_every_topic_matched(tmp_path):
+    """The plant starts after the recorder process says its subscriptions matched the graph."""
+    from flexarm_ros.orchestrator.recording import Recording
+    ns = '/match'
+    rec = Recording(load_scenario('nominal'), RunOptions(record=str(tmp_path / 'r.mcap')),
+                    str(tmp_path), ns)
+    rec.recorder = object()  # a process: the graph view cannot tell its matches
+    topics = {f'{ns}/{Topics.TORQUE_COMMAND}': ['controller'], '/clock': ['plant'],
+              '/diagnostics': ['plant', 'recorder'], f'{ns}/rec_only': ['recorder'],
+              '/elsewhere': ['plant']}
+    assert sorted(rec.graph_topics(_GraphView(ns, topics, {}))) == [
+        '/clock', '/diagnostics', f'{ns}/{Topics.TORQUE_COMMAND}']
+    for status, lacks in (({}, 'no status'),
+                          ({'topics': '3', 'unmatched': '1'}, '1 of its 3 topics not matched'),
+                          ({'topics': '2', 'unmatched': '0'}, '3 in the graph'),
+                          ({'topics': 'x', 'unmatched': '0'}, 'no status')):
+        missing = rec.unmatched_topics(_GraphView(ns, topics, status))
+        assert len(missing) == 1 and lacks in missing[0], (status, missing)
+    assert rec.unmatched_topics(_GraphView(ns, topics, {'topics': '3', 'unmatched': '0'})) == []
 
 
 def test_unstamped_samples_are_filed_by_value():

@@ -21,7 +21,9 @@ the estimate stream restarts, as the data show it and not on one message:
 
 * a restarted observer: a new ``estimated_encoders`` writer matched (the
   subscription's matched event) *and* the estimates then resume after a gap
-  of more than :data:`RESTART_GAP` wall seconds (the old observer died). A
+  of more than :data:`RESTART_GAP` wall seconds (the old observer died); or,
+  as the event and the data are dispatched apart, the estimates resumed
+  after such a gap and the event follows within :data:`RESUMED_WINDOW`. A
   publisher that appears and sends nothing, or sends while the running
   observer goes on, changes nothing (the next estimate within the gap clears
   the event);
@@ -90,6 +92,9 @@ COMMAND_INPUT_QOS = COMMAND_PUB_QOS
 #: Wall time without estimates after which a new writer's estimates are a restarted
 #: observer [s] (a node process takes seconds to start).
 RESTART_GAP = 0.3
+#: Wall time after estimates resumed from a gap within which a new writer's matched
+#: event still makes them a restart (the event may be dispatched after the samples) [s].
+RESUMED_WINDOW = 5.0
 
 
 class MonitorNode(FlexarmNode):
@@ -135,6 +140,8 @@ class MonitorNode(FlexarmNode):
         #: ``estimated_encoders`` writers matched so far (the matched event's total).
         self.estimate_publishers = 0
         self._new_writer = False
+        #: Wall time at which estimates resumed after a gap with no new writer noted yet.
+        self._resumed_after_gap = None
         self._last_estimate_wall = None
         self._last_ns = None
         self._last_second = -1
@@ -224,13 +231,20 @@ class MonitorNode(FlexarmNode):
         """Store the estimated clamped angles of a sample; a new writer after a gap restarts."""
         now = time.monotonic()
         last, self._last_estimate_wall = self._last_estimate_wall, now
+        gap = last is not None and now - last > RESTART_GAP
         if self._new_writer:
             self._new_writer = False
-            if last is not None and now - last > RESTART_GAP:
-                self.restart(f'estimates from a new {self.estimated_subscription.topic_name} '
-                             f'writer after {now - last:.2f} s without any (an observer '
-                             f'restarted)')
+            if gap:
+                self._restart_observer(now - last)
+        elif gap:
+            # the matched event and the data are dispatched apart: the new writer's
+            # event may come after its first samples (seen under load)
+            self._resumed_after_gap = (now, now - last)
         self._store(data, _EST, self._estimated_layout, Topics.ESTIMATED_ENCODERS)
+
+    def _restart_observer(self, gap):
+        self.restart(f'estimates from a new {self.estimated_subscription.topic_name} '
+                     f'writer after {gap:.2f} s without any (an observer restarted)')
 
     def estimates_matched_callback(self, info):
         """
@@ -245,7 +259,12 @@ class MonitorNode(FlexarmNode):
         """
         total = int(info.total_count)
         if total > self.estimate_publishers and self._last_estimate_wall is not None:
-            self._new_writer = True
+            resumed = self._resumed_after_gap
+            self._resumed_after_gap = None
+            if resumed is not None and time.monotonic() - resumed[0] < RESUMED_WINDOW:
+                self._restart_observer(resumed[1])  # its samples came first
+            else:
+                self._new_writer = True
         self.estimate_publishers = max(total, self.estimate_publishers)
 
     def restart(self, reason, time_restarted=False):

@@ -69,9 +69,14 @@ others for the sim time.
 More than ``queue_size`` messages waiting for the writer thread are dropped
 and counted; the counts (received, written, dropped, queued) go on
 ``/diagnostics`` once a wall second, WARN while the queue grows or after a
-drop, ERROR once a write failed. A message the middleware's history
-overwrites before the drain takes it (``depth`` too small for a stall) is
-lost unseen, as it is for any subscriber.
+drop, ERROR once a write failed. The status also counts the topics whose
+subscription has not matched every publisher of the graph yet
+(``unmatched``), and is published at once when that count or the number of
+topics changes: a sample published before its writer matched the reader is
+not delivered, so ``flexarm-run`` starts the plant once it reads 0. A
+message the middleware's history overwrites before the drain takes it
+(``depth`` too small for a stall) is lost unseen, as it is for any
+subscriber.
 
 ``use_sim_time`` defaults to False here (a recorder started on its own may
 see no ``/clock``, and would stamp everything 0); ``flexarm-run`` sets it true.
@@ -308,6 +313,8 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
                                         daemon=True)
         self._thread.start()
         self._wall = steady_clock()
+        #: ``(topics, unmatched)`` last reported by :meth:`discovery_callback`.
+        self._matched_state = None
         self.discovery_timer = self.create_timer(values['discovery_period'],
                                                  self.discovery_callback, clock=self._wall)
         self.status_timer = self.create_timer(_STATUS_PERIOD, self.status_callback,
@@ -399,10 +406,14 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
         return {name: rec.type_name for name, rec in self._records.items()}
 
     def discovery_callback(self):
-        """Search the graph for new topics (timer)."""
+        """Search the graph for new topics (timer); report the matching as soon as it changes."""
         if not self._stopped:
             self._update_time_mode()
             self.discover()
+            state = (len(self._records), len(self.unmatched_topics()))
+            if state != self._matched_state:
+                self._matched_state = state
+                self.status_callback()
 
     def discover(self):
         """
@@ -676,11 +687,27 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
         """Messages waiting for the writer thread."""
         return max(0, self.received - self.written - self._failed_drops)
 
+    def unmatched_topics(self):
+        """
+        Return the recorded topics whose subscription has not matched every publisher yet.
+
+        A sample published before its writer matched the recorder's reader is
+        not delivered to it: whoever starts the data (``flexarm-run`` starts
+        the plant) waits until this is empty, as the status reports it.
+        """
+        out = []
+        for name, rec in self._records.items():
+            if rec.subscription is None or not rec.recorded:
+                continue
+            if rec.subscription.get_publisher_count() < max(1, self.count_publishers(name)):
+                out.append(name)
+        return out
+
     def status_values(self):
         """Key-values of the recorder's status."""
         return {'path': self.path, 'topics': len(self._records), 'received': self.received,
                 'written': self.written, 'dropped': self.dropped + self._failed_drops,
-                'queued': self.queued}
+                'queued': self.queued, 'unmatched': len(self.unmatched_topics())}
 
     def status_callback(self):
         """Publish the counts on ``/diagnostics`` (1 Hz wall)."""

@@ -167,6 +167,9 @@ class Collector(DrainedSubscriptions, Node):
         ns = self.get_namespace().rstrip('/')
         self.plant_status_name = status_name(ns, 'plant')
         self.monitor_status_name = status_name(ns, 'monitor')
+        self.recorder_status_name = status_name(ns, 'recorder')
+        #: The recorder's latest status values (a recorder process reports its matching).
+        self.recorder_status = {}
         #: ``sim/events`` payloads (JSON texts) in arrival order: the scenario's
         #: initial events and every event the injector added.
         self.event_payloads = []
@@ -295,7 +298,7 @@ class Collector(DrainedSubscriptions, Node):
             pass
 
     def diagnostics_callback(self, msg):
-        """Follow the plant's status (completion, timeouts) and the monitor's flag changes."""
+        """Follow the plant's status (completion, timeouts), the recorder's and the monitor's."""
         for status in msg.status:
             if status.name == self.plant_status_name:
                 values = {kv.key: kv.value for kv in status.values}
@@ -310,6 +313,8 @@ class Collector(DrainedSubscriptions, Node):
                     self.failure = status.message
                 elif status.message == 'step timeout':
                     self.step_timeout_reports += 1
+            elif status.name == self.recorder_status_name:
+                self.recorder_status = {kv.key: kv.value for kv in status.values}
             elif status.name == self.monitor_status_name:
                 values = {kv.key: kv.value for kv in status.values}
                 self.monitor_status = values

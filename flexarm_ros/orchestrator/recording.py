@@ -170,14 +170,38 @@ class Recording:
                 (f'\n--- last output of {RECORDER}:\n{tail}' if tail else '')
         return None
 
+    def _is_recorder(self, info):
+        return info.node_name == RECORDER and info.node_namespace == self.namespace
+
+    def graph_topics(self, collector):
+        """
+        Return the topics of the graph the recorder must record, with their publishers.
+
+        Those under the namespace, ``/clock`` and ``/diagnostics`` with a
+        publisher other than the recorder, as the collector's graph view
+        shows them.
+
+        Returns
+        -------
+        dict
+            ``{topic: list of publisher infos}``.
+
+        """
+        ns = self.namespace
+        out = {}
+        for name, _ in collector.get_topic_names_and_types():
+            if not (name.startswith(ns + '/') or name in (Topics.CLOCK, Topics.DIAGNOSTICS)):
+                continue
+            publishers = collector.get_publishers_info_by_topic(name)
+            if any(not self._is_recorder(i) for i in publishers):
+                out[name] = publishers
+        return out
+
     def unrecorded_topics(self, collector):
         """
-        Topics of the graph the recorder has no subscription to (yet).
+        Topics of the graph (:meth:`graph_topics`) the recorder has no subscription to (yet).
 
-        The graph's topics are those under the namespace, ``/clock`` and
-        ``/diagnostics`` with a publisher other than the recorder, as the
-        collector's graph view shows them; in process, a subscription counts
-        once it has matched every publisher.
+        In process, a subscription counts once it has matched every publisher.
 
         Parameters
         ----------
@@ -189,25 +213,45 @@ class Recording:
         list of str
 
         """
-        ns = self.namespace
-
-        def is_recorder(info):
-            return info.node_name == RECORDER and info.node_namespace == ns
         counts = self.recorder.subscription_counts() if isinstance(self.recorder, Node) \
             else None
         missing = []
-        for name, _ in collector.get_topic_names_and_types():
-            if not (name.startswith(ns + '/') or name in (Topics.CLOCK, Topics.DIAGNOSTICS)):
-                continue
-            publishers = collector.get_publishers_info_by_topic(name)
-            if not any(not is_recorder(i) for i in publishers):
-                continue
+        for name, publishers in self.graph_topics(collector).items():
             if counts is not None:
                 if counts.get(name, 0) < len(publishers):
                     missing.append(name)
-            elif not any(is_recorder(i) for i in collector.get_subscriptions_info_by_topic(name)):
+            elif not any(self._is_recorder(i)
+                         for i in collector.get_subscriptions_info_by_topic(name)):
                 missing.append(name)
         return missing
+
+    def unmatched_topics(self, collector):
+        """
+        Return what a recorder process still lacks in its matching: ``[]`` once all match.
+
+        The graph view shows the recorder's subscriptions, not whether each
+        has matched each writer yet (discovery between two other processes);
+        the recorder's own status does (``topics``, ``unmatched``). It must
+        count at least the topics of the graph the collector sees. In
+        process, :meth:`unrecorded_topics` counts the matches already.
+
+        Returns
+        -------
+        list of str
+            Empty, or one line saying what the status lacks.
+
+        """
+        if isinstance(self.recorder, Node):
+            return []
+        status = collector.recorder_status
+        try:
+            topics, unmatched = int(status['topics']), int(status['unmatched'])
+        except (KeyError, ValueError):
+            return ['(no status of the recorder on its matching yet)']
+        wanted = len(self.graph_topics(collector))
+        if topics < wanted or unmatched:
+            return [f'({unmatched} of its {topics} topics not matched, {wanted} in the graph)']
+        return []
 
     def wait_subscribed(self, collector, deadline, check, note):
         """
@@ -236,6 +280,8 @@ class Recording:
         limit = min(deadline, time.monotonic() + self.options.start_timeout)
         while True:
             missing = self.unrecorded_topics(collector)
+            if not missing:
+                missing = self.unmatched_topics(collector)
             if not missing:
                 return
             failed = self.failed()
