@@ -197,7 +197,7 @@ class Recording:
                 out[name] = publishers
         return out
 
-    def unrecorded_topics(self, collector):
+    def unrecorded_topics(self, collector, graph=None):
         """
         Topics of the graph (:meth:`graph_topics`) the recorder has no subscription to (yet).
 
@@ -207,6 +207,8 @@ class Recording:
         ----------
         collector : flexarm_ros.orchestrator.collection.Collector
             Whose graph view is asked.
+        graph : dict, optional
+            :meth:`graph_topics` of ``collector`` when already asked.
 
         Returns
         -------
@@ -216,7 +218,8 @@ class Recording:
         counts = self.recorder.subscription_counts() if isinstance(self.recorder, Node) \
             else None
         missing = []
-        for name, publishers in self.graph_topics(collector).items():
+        graph = self.graph_topics(collector) if graph is None else graph
+        for name, publishers in graph.items():
             if counts is not None:
                 if counts.get(name, 0) < len(publishers):
                     missing.append(name)
@@ -225,7 +228,7 @@ class Recording:
                 missing.append(name)
         return missing
 
-    def unmatched_topics(self, collector):
+    def unmatched_topics(self, collector, graph=None):
         """
         Return what a recorder process still lacks in its matching: ``[]`` once all match.
 
@@ -234,6 +237,7 @@ class Recording:
         the recorder's own status does (``topics``, ``unmatched``). It must
         count at least the topics of the graph the collector sees. In
         process, :meth:`unrecorded_topics` counts the matches already.
+        ``graph`` is :meth:`graph_topics` of ``collector`` when already asked.
 
         Returns
         -------
@@ -248,7 +252,7 @@ class Recording:
             topics, unmatched = int(status['topics']), int(status['unmatched'])
         except (KeyError, ValueError):
             return ['(no status of the recorder on its matching yet)']
-        wanted = len(self.graph_topics(collector))
+        wanted = len(self.graph_topics(collector) if graph is None else graph)
         if topics < wanted or unmatched:
             return [f'({unmatched} of its {topics} topics not matched, {wanted} in the graph)']
         return []
@@ -279,9 +283,9 @@ class Recording:
             return
         limit = min(deadline, time.monotonic() + self.options.start_timeout)
         while True:
-            missing = self.unrecorded_topics(collector)
-            if not missing:
-                missing = self.unmatched_topics(collector)
+            graph = self.graph_topics(collector)  # asked once a poll, for both checks
+            missing = self.unrecorded_topics(collector, graph) or \
+                self.unmatched_topics(collector, graph)
             if not missing:
                 return
             failed = self.failed()
