@@ -15,6 +15,7 @@ import pytest
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from rclpy.qos import ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from ros_helpers import Recorder, wait_for
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
@@ -24,7 +25,7 @@ from flexarm_ros.nodes import monitor as monitor_module
 from flexarm_ros.nodes.common import (
     COMMAND_QOS, DIAGNOSTICS_QOS, joint_state, JOINTS, ns_from_stamp, SENSOR_QOS, stamp_from_ns,
     stamp_ns)
-from flexarm_ros.nodes.monitor import MonitorNode, RESTART_GAP, RESUMED_WINDOW
+from flexarm_ros.nodes.monitor import MonitorNode, RESTART_GAP, RESTART_SKIP, RESUMED_WINDOW
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DT = 1e-3
@@ -245,6 +246,43 @@ def test_a_new_writer_whose_matched_event_comes_after_its_samples_resets(ros, ns
     matched()  # ...and a writer appears, no gap for RESUMED_WINDOW: not a restart
     sample(0.001)
     assert mon.resets == 1 and not mon._new_writer
+
+
+def test_a_monitor_behind_the_loop_restarts_on_unanswered_samples(ros, ns, cleanup,
+                                                                  monkeypatch):
+    """
+    A monitor that runs behind the loop sees the dead observer's gap shortened by its backlog.
+
+    The stamps show it all the same: a new writer whose first estimate comes
+    more than RESTART_SKIP sample periods after the last one (the samples the
+    dead observer did not answer) is a restart even 1 ms of wall time later; a
+    writer that appears beside a stream that lost one sample is not.
+    """
+    _, mon = _setup(ros, ns, dt=DT)
+    wall = [100.0]
+    monkeypatch.setattr(monitor_module.time, 'monotonic', lambda: wall[0])
+    monkeypatch.setattr(mon, '_store', lambda *args: None)  # the order is the subject here
+
+    def sample(k):
+        wall[0] += 0.001  # the backlog: callbacks 1 ms apart, whatever the stamps
+        msg = joint_state(stamp_from_ns(stamp_ns(k, DT)), JOINTS, [0.0, 0.0])
+        mon.estimated_encoders_callback(serialize_message(msg))
+
+    def matched():
+        mon.estimates_matched_callback(
+            types.SimpleNamespace(total_count=mon.estimate_publishers + 1))
+    for k in range(4):
+        sample(k)
+    matched()
+    sample(4 + RESTART_SKIP - 1)  # RESTART_SKIP periods on: some samples lost, not a pause
+    assert mon.resets == 0 and not mon._new_writer
+    matched()
+    sample(4 + 2 * RESTART_SKIP)  # more than RESTART_SKIP periods on: the dead observer's
+    assert mon.resets == 1
+    sample(5 + 2 * RESTART_SKIP)
+    sample(6 + 4 * RESTART_SKIP)  # the samples first, then the event: the same
+    matched()
+    assert mon.resets == 2
 
 
 def test_stray_estimate_does_not_reset(ros, ns, cleanup):

@@ -21,7 +21,10 @@ the estimate stream restarts, as the data show it and not on one message:
 
 * a restarted observer: a new ``estimated_encoders`` writer matched (the
   subscription's matched event) *and* the estimates then resume after a gap
-  of more than :data:`RESTART_GAP` wall seconds (the old observer died); or,
+  (the old observer died): more than :data:`RESTART_GAP` wall seconds between
+  callbacks, or more than :data:`RESTART_SKIP` sample periods between stamps
+  (a monitor behind the loop shortens the first by its backlog; the samples
+  the dead observer did not answer show in the second all the same); or,
   as the event and the data are dispatched apart, the estimates resumed
   after such a gap and the event follows within :data:`RESUMED_WINDOW`. A
   publisher that appears and sends nothing, or sends while the running
@@ -60,7 +63,7 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 
-from flexarm_ros.contract.codec import encode_float64, encode_uint8, MessageError
+from flexarm_ros.contract.codec import decode_stamp, encode_float64, encode_uint8, MessageError
 from flexarm_ros.contract.diagnostics import (
     FLAG_STATUS, isolation_status, monitor_status, residual_status)
 from flexarm_ros.contract.topics import (
@@ -75,7 +78,7 @@ from flexarm_ros.nodes.common import FlexarmNode, node_specs, run, ViewerCopy
 from flexarm_ros.nodes.params import check_model
 
 __all__ = ['COMMAND_INPUT_QOS', 'FLAG_STATUS', 'INPUT_QOS', 'MonitorNode', 'RESIDUAL_DETECTORS',
-           'RESTART_GAP', 'STAMPED_NAMES', 'main']
+           'RESTART_GAP', 'RESTART_SKIP', 'STAMPED_NAMES', 'main']
 
 #: ``encoders`` and ``estimated_encoders``: best effort like the sensor-data
 #: publishers (so that the QoS stays compatible), keep last 1000.
@@ -95,6 +98,10 @@ RESTART_GAP = 0.3
 #: Wall time after estimates resumed from a gap within which a new writer's matched
 #: event still makes them a restart (the event may be dispatched after the samples) [s].
 RESUMED_WINDOW = 5.0
+#: Sample periods between two estimates' stamps beyond which the estimates paused:
+#: at least two samples unanswered (a dead observer answers none; the lockstep plant
+#: steps on after ``step_timeout``, 1 s by default) [samples].
+RESTART_SKIP = 2
 
 
 class MonitorNode(FlexarmNode):
@@ -143,6 +150,8 @@ class MonitorNode(FlexarmNode):
         #: Wall time at which estimates resumed after a gap with no new writer noted yet.
         self._resumed_after_gap = None
         self._last_estimate_wall = None
+        self._last_estimate_ns = None
+        self._dt_ns = round(float(values['dt']) * 1e9)
         self._last_ns = None
         self._last_second = -1
         self._last_flag = None
@@ -222,6 +231,7 @@ class MonitorNode(FlexarmNode):
             self.isolator.window = iso.window
         for guard in self.stream_guards.values():
             guard.confirm = self.param_values['restart_confirm']
+        self._dt_ns = round(float(self.param_values['dt']) * 1e9)
 
     def encoders_callback(self, data):
         """Store the measured clamped angles of a sample."""
@@ -230,21 +240,46 @@ class MonitorNode(FlexarmNode):
     def estimated_encoders_callback(self, data):
         """Store the estimated clamped angles of a sample; a new writer after a gap restarts."""
         now = time.monotonic()
-        last, self._last_estimate_wall = self._last_estimate_wall, now
-        gap = last is not None and now - last > RESTART_GAP
+        gap = self._estimate_gap(data, now)
         if self._new_writer:
             self._new_writer = False
             if gap:
-                self._restart_observer(now - last)
+                self._restart_observer(gap)
         elif gap:
             # the matched event and the data are dispatched apart: the new writer's
             # event may come after its first samples (seen under load)
-            self._resumed_after_gap = (now, now - last)
+            self._resumed_after_gap = (now, gap)
         self._store(data, _EST, self._estimated_layout, Topics.ESTIMATED_ENCODERS)
+
+    def _estimate_gap(self, data, now):
+        """
+        Return how the estimates paused before this one (a text), or ``''`` if they did not.
+
+        A pause is more than :data:`RESTART_GAP` wall seconds between callbacks or
+        more than :data:`RESTART_SKIP` sample periods between stamps. A monitor
+        that is behind the loop shortens the wall gap by its backlog; the stamps
+        show the samples the dead observer did not answer all the same (the plant
+        steps on after ``step_timeout`` in lockstep, on its timer in real time).
+        """
+        last, self._last_estimate_wall = self._last_estimate_wall, now
+        try:
+            ns = decode_stamp(data)
+        except MessageError:
+            ns = None  # _store rejects it
+        last_ns = self._last_estimate_ns
+        if ns is not None:
+            self._last_estimate_ns = ns
+        if last is None:
+            return ''
+        if now - last > RESTART_GAP:
+            return f'{now - last:.2f} s'
+        if None not in (ns, last_ns) and ns - last_ns > RESTART_SKIP * self._dt_ns:
+            return f'{(ns - last_ns) / 1e9:.3f} s of sim time'
+        return ''
 
     def _restart_observer(self, gap):
         self.restart(f'estimates from a new {self.estimated_subscription.topic_name} '
-                     f'writer after {gap:.2f} s without any (an observer restarted)')
+                     f'writer after {gap} without any (an observer restarted)')
 
     def estimates_matched_callback(self, info):
         """
