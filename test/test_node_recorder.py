@@ -23,7 +23,8 @@ import types
 
 from diagnostic_msgs.msg import DiagnosticArray
 import pytest
-from rclpy.exceptions import ParameterException
+from rcl_interfaces.msg import ParameterType
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -490,6 +491,14 @@ def test_drain_period_is_a_checked_parameter(ros, cleanup, tmp_path):
     assert rec.param_values['drain_period'] == 0.05
     batches = rec.batches
     wait_for(lambda: rec.batches > batches, 5.0, 'a batch at the new period')
+    # declared from the schema like the other nodes' parameters: topics is a string
+    # array, unset by default (record everything), read-only
+    topics = rec.describe_parameter('topics')
+    assert topics.type == ParameterType.PARAMETER_STRING_ARRAY and topics.read_only
+    with pytest.raises(ParameterUninitializedException):  # declared, not set
+        rec.get_parameter('topics')
+    assert rec.param_values['topics'] == () and rec.requested == []
+    assert rec.describe_parameter('chunk_size').description.endswith('[bytes]')
 
 
 def test_an_unwritable_path_ends_the_node_with_a_clear_message(tmp_path):

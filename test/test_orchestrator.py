@@ -61,6 +61,13 @@ TOL = 1e-9
 BEST_EFFORT_LOSS = 0.05
 
 
+#: The lockstep plant of the runs compared with the offline ones waits 30 s for an
+#: answer instead of 1 s: with both cores busy (pytest -n 2 on two), a node process
+#: was seen to answer a step more than 1 s late, and the held command then parts
+#: the run from the offline one (step timeouts have tests of their own).
+PATIENT = {'plant': {'step_timeout': 30.0}}
+
+
 def _scenario(name, overrides):
     return apply_overrides(load_scenario(name), overrides)
 
@@ -97,7 +104,7 @@ def fault_runs(offline, tmp_path_factory):
             path = tmp_path_factory.mktemp(ns) / 'run.mcap'
             out = io.StringIO()
             result = run_graph(sc, RunOptions(mode=mode, namespace=ns, record=str(path),
-                                              output=out))
+                                              output=out, node_params=PATIENT))
             cache[mode] = (result, out.getvalue(), path, ns)
         return cache[mode]
     return get
@@ -304,7 +311,8 @@ def test_one_process_matches_the_offline_run(offline, fault_runs, record_propert
 @pytest.mark.slow
 def test_collisions_detected_in_one_process(offline):
     sc, sim, ref = offline('collisions', COLLISIONS)
-    result = run_graph(sc, RunOptions(mode='in-process', namespace='collide'))
+    result = run_graph(sc, RunOptions(mode='in-process', namespace='collide',
+                                      node_params=PATIENT))
     assert result.status == 'ok', result.error
     _check_series(result, ref)
     summary = _check_detected(result.series, sim, sc)

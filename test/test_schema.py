@@ -39,12 +39,36 @@ def test_markdown_command_prints_the_tables():
 
 
 def test_each_setting_once_and_lists_once():
-    names = [s.name for s in SETTINGS]
-    assert len(names) == len(set(names))
+    declared = [(s.name, node) for s in SETTINGS for node in s.nodes]
+    assert len(declared) == len(set(declared))
     assert FAULT_MODES == tuple(FAULT_CODES)
     assert setting('event.mode').choices == FAULT_MODES
     assert {k: dict(v) for k, v in SENSOR_PROFILES.items()} == PROFILES
     assert setting('sensors.profile').choices == tuple(sorted(PROFILES))
+
+
+def test_names_are_scoped_by_node():
+    """The recorder's scenario (YAML text) and the injector's (a file or name) are two settings."""
+    recorder, injector = setting('scenario', 'recorder'), setting('scenario', 'injector')
+    assert recorder.nodes == ('recorder',) and injector.nodes == ('injector',)
+    assert 'YAML' in recorder.description and 'file' in injector.description
+    with pytest.raises(KeyError, match='declared for injector, recorder; name the node'):
+        setting('scenario')
+    with pytest.raises(KeyError, match='a parameter of plant'):
+        setting('scenario', 'plant')
+    assert setting('dt') is setting('dt', 'monitor')  # declared once: the node may be left out
+    names = [s.name for s in node_settings('recorder')]
+    assert names[:3] == ['path', 'topics', 'compression'] and 'scenario' in names
+
+
+def test_string_array_setting():
+    topics = setting('topics', 'recorder')
+    assert topics.kind == 'string_array' and topics.default == ()
+    assert topics.check(None) == ()  # declared unset
+    assert topics.check(['encoders', '/clock']) == ('encoders', '/clock')
+    for bad in ('encoders', ['encoders', 3], [b'x']):
+        with pytest.raises(ValueError, match='topics: expected a list of strings'):
+            topics.check(bad)
 
 
 def test_node_settings_resolve_shared_and_profile_defaults():

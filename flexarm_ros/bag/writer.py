@@ -25,14 +25,11 @@ from flexarm_ros.bag.cdr import serialize
 from flexarm_ros.bag.definitions import (
     BagError, message_definition_with_encoding, split_type_name, TopicInfo, type_name_of)
 from flexarm_ros.bag.qos import qos_from_yaml, qos_to_dicts, qos_to_yaml
+# the chunk compressions (zstd the default) and the chunk size (1 MiB), declared once
+# with the recorder's settings
+from flexarm_ros.schema.settings import COMPRESSIONS, DEFAULT_CHUNK_SIZE
 
 __all__ = ['BagWriter', 'COMPRESSIONS', 'DEFAULT_CHUNK_SIZE', 'MIN_FREE_CHUNKS']
-
-COMPRESSIONS = ('zstd', 'lz4', 'none')
-"""Chunk compressions BagWriter accepts (``'zstd'`` is the default)."""
-
-DEFAULT_CHUNK_SIZE = 1 << 20
-"""Default uncompressed chunk size in bytes (1 MiB)."""
 
 MIN_FREE_CHUNKS = 4
 """BagWriter refuses to start with less free disk space than this many chunks."""

@@ -13,6 +13,7 @@ import dataclasses
 
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType)
+from rclpy.parameter import Parameter
 
 from flexarm_ros.core.params import MODEL_KEYS, model_params
 from flexarm_ros.schema import node_settings, Setting
@@ -25,6 +26,7 @@ _KINDS = {
     'double': ParameterType.PARAMETER_DOUBLE,
     'string': ParameterType.PARAMETER_STRING,
     'double_array': ParameterType.PARAMETER_DOUBLE_ARRAY,
+    'string_array': ParameterType.PARAMETER_STRING_ARRAY,
 }
 
 
@@ -46,8 +48,10 @@ class ParamSpec(Setting):
 
     @property
     def value(self):
-        """The default as rclpy declares it (a double array as a list)."""
-        return list(self.default) if self.kind == 'double_array' else self.default
+        """The default as rclpy declares it (an array as a list; an empty string array unset)."""
+        if self.kind == 'string_array' and not self.default:
+            return Parameter.Type.STRING_ARRAY  # rclpy cannot type an empty list
+        return list(self.default) if self.kind.endswith('_array') else self.default
 
     def descriptor(self):
         """Return the ``rcl_interfaces/ParameterDescriptor`` of the parameter."""
@@ -72,7 +76,8 @@ def node_specs(node, profile='ideal', config=None, classes=None):
     ----------
     node : str
         A node of :func:`flexarm_ros.schema.node_settings` (``'plant'``,
-        ``'observer'``, ``'controller'``, ``'monitor'``, ``'injector'``).
+        ``'observer'``, ``'controller'``, ``'monitor'``, ``'markers'``, ``'injector'``,
+        ``'recorder'``).
     profile : str
         Sensor profile whose values are the defaults of ``sensors.*``.
     config : dict, optional

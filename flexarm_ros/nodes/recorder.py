@@ -101,7 +101,6 @@ import threading
 import time
 
 from diagnostic_msgs.msg import DiagnosticStatus
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.clock_type import ClockType
 from rclpy.exceptions import InvalidHandle
 from rclpy.logging import get_logger
@@ -112,12 +111,12 @@ from rclpy.time_source import TimeSource
 from rosgraph_msgs.msg import Clock
 import yaml
 
-from flexarm_ros.bag import BagError, BagWriter, COMPRESSIONS, DEFAULT_CHUNK_SIZE, message_class
+from flexarm_ros.bag import BagError, BagWriter, message_class
 from flexarm_ros.contract.codec import decode_stamp, MessageError
-from flexarm_ros.nodes.common import FlexarmNode, ParamSpec, run, steady_clock, Topics
+from flexarm_ros.nodes.common import FlexarmNode, node_specs, run, steady_clock, Topics
 from flexarm_ros.nodes.drain import Drained, DrainedSubscriptions
 
-__all__ = ['RecorderNode', 'default_path', 'main', 'recorder_specs']
+__all__ = ['RecorderNode', 'default_path', 'main']
 
 #: Topics outside the namespace recorded by default.
 GLOBAL_TOPICS = (Topics.CLOCK, Topics.DIAGNOSTICS)
@@ -151,36 +150,6 @@ def default_path(directory=None, now=None):
     now = now or datetime.datetime.now()
     name = f'flexarm_{now:%Y%m%d_%H%M%S}.mcap'
     return os.path.join(directory, name) if directory else os.path.abspath(name)
-
-
-def recorder_specs():
-    """Return the recorder's parameters but ``topics`` (a string array, declared apart)."""
-    return [
-        ParamSpec('path', '',
-                  "Output .mcap file; '' = flexarm_YYYYmmdd_HHMMSS.mcap in the working "
-                  'directory; an existing directory = that name in it', read_only=True),
-        ParamSpec('compression', 'zstd', 'Chunk compression', choices=COMPRESSIONS,
-                  read_only=True),
-        ParamSpec('chunk_size', DEFAULT_CHUNK_SIZE,
-                  'Size a chunk reaches before it is written [bytes]: what a kill -9 loses '
-                  'at most', lo=1024, hi=1 << 30, read_only=True),
-        ParamSpec('overwrite', False, 'Replace an existing file at path', read_only=True),
-        ParamSpec('discovery_period', 0.5,
-                  'Wall time between two searches of the graph for new topics [s]',
-                  lo=0.01, hi=3600.0),
-        ParamSpec('drain_period', 0.01,
-                  'Wall time between two batches taken from the subscriptions [s]; '
-                  'depth must cover what a topic receives meanwhile', lo=0.0005, hi=1.0),
-        ParamSpec('depth', 1000,
-                  'History depth of the subscriptions (keep last)', lo=1, hi=100_000,
-                  read_only=True),
-        ParamSpec('queue_size', 100_000,
-                  'Messages waiting for the writer thread beyond which new ones are '
-                  'dropped (and counted)', lo=1, hi=10_000_000, read_only=True),
-        ParamSpec('scenario', '',
-                  "YAML of the recorded scenario, stored in the file's flexarm metadata; "
-                  "'' = none", read_only=True),
-    ]
 
 
 def _qos_needed(infos):
@@ -266,8 +235,8 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
         overrides = getattr(self, '_parameter_overrides', {})
         if 'use_sim_time' not in overrides:
             self.set_parameters([Parameter('use_sim_time', Parameter.Type.BOOL, False)])
-        values = self.declare_specs(recorder_specs())
-        self.requested = self._declare_topics()
+        values = self.declare_specs(node_specs('recorder'))
+        self.requested = self._resolve_topics(values['topics'])
         scenario = values['scenario']
         if scenario.strip():
             try:
@@ -351,14 +320,8 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
 
     # ------------------------------------------------------------------ parameters
 
-    def _declare_topics(self):
-        """Declare ``topics`` (string array, unset = all) and return the resolved names."""
-        descriptor = ParameterDescriptor(
-            name='topics', type=ParameterType.PARAMETER_STRING_ARRAY, read_only=True,
-            description='Topics to record (relative names are resolved in the namespace); '
-                        f'unset = every topic of the namespace and {", ".join(GLOBAL_TOPICS)}')
-        param = self.declare_parameter('topics', Parameter.Type.STRING_ARRAY, descriptor)
-        names = param.value or []
+    def _resolve_topics(self, names):
+        """Return the resolved names of the ``topics`` parameter (empty: unset, every topic)."""
         out = []
         for name in names:
             if not isinstance(name, str) or not name.strip():

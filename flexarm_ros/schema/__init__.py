@@ -50,22 +50,46 @@ __all__ = [
     'setting',
 ]
 
-_BY_NAME = {s.name: s for s in SETTINGS}
-if len(_BY_NAME) != len(SETTINGS):  # pragma: no cover - a declaration error
-    raise RuntimeError('flexarm_ros.schema: a setting is declared twice')
+
+def _index(settings):
+    """``{name: [Setting]}``: a name may be declared again for other nodes only."""
+    out = {}
+    for item in settings:
+        for other in out.get(item.name, ()):
+            if not item.nodes or not other.nodes or set(item.nodes) & set(other.nodes):
+                raise RuntimeError(f'flexarm_ros.schema: {item.name} is declared twice for '
+                                   f'the same node')  # pragma: no cover - a declaration error
+        out.setdefault(item.name, []).append(item)
+    return out
 
 
-def setting(name):
+_BY_NAME = _index(SETTINGS)
+
+
+def setting(name, node=None):
     """
-    Return the :class:`Setting` called ``name``.
+    Return the :class:`Setting` called ``name`` (of ``node``).
+
+    Names are scoped by node: the recorder's ``scenario`` (YAML text) is not
+    the injector's (a file or name). ``node`` may be left out for a name that
+    is declared once.
 
     Raises
     ------
     KeyError
-        For a name that is not declared.
+        For a name that is not declared (for ``node``), or one declared for
+        several nodes when ``node`` is not given.
 
     """
-    return _BY_NAME[name]
+    items = _BY_NAME[name]
+    if node is not None:
+        items = [item for item in items if node in item.nodes]
+        if not items:
+            raise KeyError(f'{name} (a parameter of {node})')
+    if len(items) > 1:
+        nodes = ', '.join(item.nodes[0] for item in items)
+        raise KeyError(f'{name}: declared for {nodes}; name the node')
+    return items[0]
 
 
 def _lookup(data, dotted):
@@ -120,7 +144,8 @@ def node_settings(node, config=None, profile='ideal'):
     Parameters
     ----------
     node : str
-        ``'plant'``, ``'observer'``, ``'controller'``, ``'monitor'`` or ``'injector'``.
+        ``'plant'``, ``'observer'``, ``'controller'``, ``'monitor'``, ``'markers'``,
+        ``'injector'`` or ``'recorder'``.
     config : dict, optional
         A :func:`~flexarm_ros.core.params.load_config` mapping for the shared
         defaults; default the package's ``flexarm.yaml``.

@@ -17,7 +17,7 @@ import numpy as np
 __all__ = ['KINDS', 'Setting']
 
 #: Value types of a setting (the ROS parameter types they are declared as).
-KINDS = ('bool', 'integer', 'double', 'string', 'double_array')
+KINDS = ('bool', 'integer', 'double', 'string', 'double_array', 'string_array')
 
 
 def _fmt(value):
@@ -49,6 +49,8 @@ def _normalized(kind, default):
         return float(default)
     if kind == 'double_array':
         return tuple(float(v) for v in default)
+    if kind == 'string_array':
+        return tuple(default)
     return default
 
 
@@ -233,7 +235,17 @@ class Setting:
                 raise ValueError(f'{name}: must be finite, got {value!r}')
             self._check_bounds(value, name)
             return value
+        if self.kind == 'string_array':
+            return self._check_strings(value)
         return self._check_array(value)
+
+    def _check_strings(self, value):
+        """Check a string array; ``None`` (declared unset) is the empty one."""
+        if value is None:
+            return ()
+        if isinstance(value, (str, bytes)) or not all(isinstance(v, str) for v in value):
+            raise ValueError(f'{self.name}: expected a list of strings, got {value!r}')
+        return tuple(value)
 
     def _check_array(self, value):
         name = self.name

@@ -28,6 +28,8 @@ __all__ = [
     'BIG',
     'CLOCK_MODES',
     'COLLISION_PRESETS',
+    'COMPRESSIONS',
+    'DEFAULT_CHUNK_SIZE',
     'DEFAULT_DT',
     'DT_RANGE',
     'DETECTORS',
@@ -56,6 +58,10 @@ BIG = 1e9
 MAX_BIAS = 1e3
 MAX_FORCE = 1e3
 _INT_MAX = 2 ** 31 - 1
+#: Chunk compressions of the recorder's MCAP files (the :class:`~flexarm_ros.bag.BagWriter`'s).
+COMPRESSIONS = ('zstd', 'lz4', 'none')
+#: Default uncompressed chunk size of a recording [bytes] (1 MiB).
+DEFAULT_CHUNK_SIZE = 1 << 20
 
 #: The loop nodes a scenario configures (keys of :func:`flexarm_ros.schema.scenario_parameters`).
 NODE_NAMES = ('plant', 'observer', 'controller', 'monitor')
@@ -138,6 +144,11 @@ def _event(key, default, description, variant, **rules):
     """Declare an ``event.*`` setting of the injector, of event type ``variant``."""
     return Setting(f'event.{key}', default, description, nodes=('injector',), variant=variant,
                    **rules)
+
+
+def _recorder(name, default, description, **rules):
+    """Declare a setting of the recorder."""
+    return Setting(name, default, description, nodes=('recorder',), **rules)
 
 
 def _events_json(scenario, run):
@@ -376,4 +387,31 @@ SETTINGS = (
             "Wall time a request waits for the plant's parameter services, for each of their "
             'answers and behind earlier requests', unit='s', lo=0.0, hi=MAX_DURATION,
             strict=True, nodes=('injector',)),
+    # the recorder
+    _recorder('path', '',
+              "Output .mcap file; '' = flexarm_YYYYmmdd_HHMMSS.mcap in the working "
+              'directory; an existing directory = that name in it', read_only=True),
+    _recorder('topics', (), 'Topics to record (relative names are resolved in the '
+              'namespace); unset = every topic of the namespace, /clock and /diagnostics',
+              kind='string_array', read_only=True),
+    _recorder('compression', 'zstd', 'Chunk compression', choices=COMPRESSIONS,
+              read_only=True),
+    _recorder('chunk_size', DEFAULT_CHUNK_SIZE,
+              'Size a chunk reaches before it is written: what a kill -9 loses at most',
+              unit='bytes', lo=1024, hi=1 << 30, read_only=True),
+    _recorder('overwrite', False, 'Replace an existing file at path', read_only=True),
+    _recorder('discovery_period', 0.5,
+              'Wall time between two searches of the graph for new topics', unit='s',
+              lo=0.01, hi=3600.0),
+    _recorder('drain_period', 0.01,
+              'Wall time between two batches taken from the subscriptions; depth must '
+              'cover what a topic receives meanwhile', unit='s', lo=0.0005, hi=1.0),
+    _recorder('depth', 1000, 'History depth of the subscriptions (keep last)', lo=1,
+              hi=100_000, read_only=True),
+    _recorder('queue_size', 100_000,
+              'Messages waiting for the writer thread beyond which new ones are dropped '
+              '(and counted)', lo=1, hi=10_000_000, read_only=True),
+    _recorder('scenario', '',
+              "YAML of the recorded scenario, stored in the file's flexarm metadata; "
+              "'' = none", read_only=True),
 )
