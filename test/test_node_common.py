@@ -257,3 +257,55 @@ def test_this_process_uses_the_profile():
     assert (value is None) == (chosen == '0' or os.environ.get(
         'RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') not in ('', 'rmw_fastrtps_cpp',
                                                           'rmw_fastrtps_dynamic_cpp'))
+
+
+_ACK_PROBE = r"""
+import os, sys, time
+os.environ.pop('FASTRTPS_DEFAULT_PROFILES_FILE', None)
+if sys.argv[1] == 'suite':
+    from flexarm_ros.contract.dds import use_dds_profile
+    use_dds_profile()
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64
+rclpy.init()
+node = rclpy.create_node('ack_probe_' + sys.argv[2])
+qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+pub = node.create_publisher(Float64, 'ack_probe_' + sys.argv[2], qos)
+deadline = time.monotonic() + 30.0
+while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+    time.sleep(0.01)
+time.sleep(0.5)  # past the initial heartbeat that follows the match
+waits = []
+for _ in range(3):
+    for i in range(50):
+        pub.publish(Float64(data=float(i)))
+    start = time.monotonic()
+    assert pub.wait_for_all_acked(Duration(seconds=10))
+    waits.append(time.monotonic() - start)
+print(sorted(waits)[1])
+"""
+
+
+@pytest.mark.slow
+def test_reliable_writers_are_acknowledged_within_a_heartbeat_of_the_profile(ros, cleanup):
+    """
+    Fast DDS accepts the profile's writer settings: a writer's last samples are acknowledged fast.
+
+    A reader acknowledges on the writer's periodic heartbeat: 3 s by default
+    (median wait measured 2.6 s), 100 ms with the profile. ``flexarm-replay``
+    waits for these acknowledgements before it exits.
+    """
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+    node = ros.node('ack_reader')
+    received = []
+    node.create_subscription(Float64, 'ack_probe_0', received.append,
+                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+    proc = subprocess.run([sys.executable, '-c', _ACK_PROBE, 'suite', '0'], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert 'XMLPARSER' not in proc.stderr and 'Error' not in proc.stderr, proc.stderr
+    assert len(received) == 150
+    assert float(proc.stdout) < 1.0, proc.stdout  # median of 3 (3 s heartbeats: 2.6 s)

@@ -249,9 +249,11 @@ def _replay(args, reader, notes):
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
 
+    from flexarm_ros.contract.dds import use_dds_profile
     from flexarm_ros.replay import format_result, Replayer
 
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    use_dds_profile()  # the suite's transport settings, before the first participant
     context = Context()
     # args: not sys.argv, whose OLD:=NEW would read as a (deprecated) ROS remapping
     kwargs = {'args': [PROG], 'context': context,

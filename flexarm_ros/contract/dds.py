@@ -24,6 +24,12 @@ DDS_PROFILE_ENV = 'FLEXARM_DDS_PROFILE'
 #: loaded machine) overflows its port queue: Fast DDS drops best-effort
 #: samples for every reader of the writer and loses reliable ones that have
 #: left the writer's keep-last history (``bench/bench_graph.py`` notes).
+#: Reliable writers send their periodic heartbeat every 100 ms instead of 3 s:
+#: a reader acknowledges (and asks for what it lost) on a heartbeat, so with the
+#: default a writer's last samples were acknowledged up to 3 s late
+#: (``flexarm-replay`` waits for those acknowledgements before it exits; 2.6-3.0 s
+#: measured against 0.06 s with the shorter period). The heartbeat is sent only
+#: while samples are unacknowledged.
 DDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <transport_descriptors>
@@ -47,6 +53,14 @@ DDS_PROFILE_XML = """<?xml version="1.0" encoding="UTF-8" ?>
       <useBuiltinTransports>false</useBuiltinTransports>
     </rtps>
   </participant>
+  <data_writer profile_name="flexarm_writer" is_default_profile="true">
+    <times>
+      <heartbeatPeriod>
+        <sec>0</sec>
+        <nanosec>100000000</nanosec>
+      </heartbeatPeriod>
+    </times>
+  </data_writer>
 </profiles>
 """
 _PROFILE_VARS = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
