@@ -6,10 +6,11 @@ a DDS domain of its own, next to the session's (:func:`worker_domain`): the
 graphs of two test files running at once then cannot see each other's nodes,
 whatever their namespaces. The session starts
 ``python -m flexarm_ros.core.warmup`` once, in the background, before any
-test runs; the first test of each worker that calls into the numeric core
+test runs; the first test of each module that calls into the numeric core
 waits for it (``numba_kernels``), so that the kernels are compiled once, in
 parallel, and the node processes the tests start load them from the same
-``NUMBA_CACHE_DIR`` instead of compiling.
+``NUMBA_CACHE_DIR`` instead of compiling. The modules that run no kernel
+(``no_kernels``, and the style checks) come first and run meanwhile.
 """
 
 import fcntl
@@ -46,6 +47,9 @@ def pytest_configure(config):
         'markers', 'linter: style checks (flake8, pep257), as ament_flake8/ament_pep257 do')
     config.addinivalue_line(
         'markers', 'slow: tests that take seconds or more; run by default')
+    config.addinivalue_line(
+        'markers', 'no_kernels: runs no numba kernel (here or in the processes it starts): '
+        'does not wait for the warm-up')
     if worker_domain(os.environ) is not None or WARMUP_LOCK in os.environ:
         return
     fd, path = tempfile.mkstemp(prefix='flexarm-warmup-', suffix='.lock')
@@ -66,6 +70,24 @@ def pytest_unconfigure(config):
         os.unlink(path)
 
 
+def _needs_no_kernels(item):
+    return any(item.get_closest_marker(name) for name in ('linter', 'no_kernels'))
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """
+    Put the modules that need no kernel first, so that they run while the warm-up compiles.
+
+    The order within a module is kept; under xdist every worker sorts its
+    collection alike, and ``--dist loadfile`` hands the modules out in this
+    order.
+    """
+    free = {}
+    for item in items:
+        free[item.module] = free.get(item.module, True) and _needs_no_kernels(item)
+    items.sort(key=lambda item: not free[item.module])  # a stable sort
+
+
 @pytest.fixture(scope='session')
 def numba_kernels():
     """Wait until the session's warm-up has compiled the kernels; return its exit status."""
@@ -81,13 +103,14 @@ def numba_kernels():
 @pytest.fixture(scope='module', autouse=True)
 def compiled_kernels(request):
     """
-    Wait for the warm-up before a module's first test, unless all its tests are style checks.
+    Wait for the warm-up before a module's first test, unless none of its tests runs a kernel.
 
     Module-scoped and autouse, it comes before the module's other fixtures,
-    some of which run the simulator.
+    some of which run the simulator. Style checks (``linter``) and modules
+    marked ``no_kernels`` run at once.
     """
     items = [item for item in request.session.items if item.module is request.module]
-    if not all(item.get_closest_marker('linter') for item in items):
+    if not all(_needs_no_kernels(item) for item in items):
         request.getfixturevalue('numba_kernels')
 
 

@@ -10,6 +10,10 @@ from std_msgs.msg import Empty, Float64, String, UInt8
 
 from flexarm_ros.bag import cdr_size, serialize, type_name_of
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 MESSAGES = [
     JointState(name=['joint1', 'joint2'], position=[1.0, 2.0]),
     JointState(name=['joint1', 'joint2'], effort=[0.5, -0.5]),

@@ -46,6 +46,10 @@ from flexarm_ros.bag import (
     BagError, BagWriter, COMPRESSIONS, DEFAULT_CHUNK_SIZE, message_class, message_definition,
     open_bag, qos_from_yaml, qos_to_yaml, type_name_of)
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 SHARE = os.path.join(sys.prefix, 'share')
 SEP = '=' * 80
 

@@ -15,6 +15,10 @@ from flexarm_ros.contract.messages import joint_state
 from flexarm_ros.contract.stamps import stamp_from_ns
 from flexarm_ros.contract.topics import LAYOUTS, TOPICS, Topics
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 NS = 12_345_678_901
 
 

@@ -14,6 +14,10 @@ import textwrap
 
 import pytest
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CORE_DIR = os.path.join(REPO, 'flexarm_ros', 'core')
 BLOCKED = ['rclpy', 'rosidl_runtime_py']

@@ -16,6 +16,10 @@ from flexarm_ros.core.scenario import (
     apply_overrides, load_scenario, scenario_from_dict, ScenarioError)
 from flexarm_ros.core.yamlsafe import excerpt, safe_load, YamlLoadError
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 BOMB = '\n'.join(
     ['a: &a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
     + [f'{c}: &{c} [' + ','.join([f'*{p}'] * 9) + ']'

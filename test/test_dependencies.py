@@ -18,6 +18,10 @@ import xml.etree.ElementTree as ET
 
 import pytest
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 #: Import name -> (pip requirement that brings it, rosdep key) for the package.
 RUNTIME = {

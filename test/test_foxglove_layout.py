@@ -10,6 +10,10 @@ from flexarm_ros.contract.diagnostics import status_name
 from flexarm_ros.contract.markers import FRAME_ID
 from flexarm_ros.contract.topics import full_topic, NAMESPACE, TOPICS, Topics
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LAYOUT = os.path.join(REPO, 'config', 'foxglove', 'flexarm_layout.json')
 GRAPH = {full_topic(name, NAMESPACE) for name in TOPICS}

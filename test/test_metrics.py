@@ -10,6 +10,10 @@ from flexarm_ros.core import perturbations, scenario
 from flexarm_ros.core.metrics import (
     event_record, event_records, flag_switches, format_summary, summarize)
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 DT = 0.01
 
 

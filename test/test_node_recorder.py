@@ -39,6 +39,10 @@ from flexarm_ros.nodes.common import (
     COMMAND_QOS, EVENTS_QOS, NODE_EXECUTORS, SENSOR_QOS, spin_until_shutdown)
 from flexarm_ros.nodes.recorder import default_path, RecorderNode
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 #: A reliable publisher deep enough that a burst reaches a subscriber in another process.
 DEEP_RELIABLE = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 

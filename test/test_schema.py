@@ -15,6 +15,10 @@ from flexarm_ros.schema import (
     FAULT_MODES, node_settings, scenario_parameters, SENSOR_PROFILES, Setting, setting, SETTINGS)
 from flexarm_ros.schema.markdown import BEGIN, END, readme_block, tables
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 BASE = {'name': 's', 'duration': 1.0, 'initial_state': [0.0] * 8}
 

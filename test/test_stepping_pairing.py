@@ -9,6 +9,10 @@ from flexarm_ros.core.pairing import ACCEPT, HOLD, RESTART, StampBuffer, StreamG
 from flexarm_ros.core.perturbations import Fault, fault_table
 from flexarm_ros.core.stepping import carry_stuck_torques, CommandGate, LatencyMeter
 
+#: No numba kernel runs here, in this process or in the processes it starts: the
+#: module does not wait for the session's warm-up (conftest.py).
+pytestmark = pytest.mark.no_kernels
+
 DT = 1e-3
 MS = 1_000_000
 

@@ -21,7 +21,8 @@ KERNELS = {
     'observer': ['observer._observer_record_step'],
     'plant': ['plant._plant_record_step', 'plant._sense_record', 'controller.pd_law',
               'monitor.monitor_update'],
-    'loops': ['simulator.run_loop', 'analysis.analysis_loop'],
+    'residual': ['residual.residual_step', 'isolation.isolation_update'],
+    'loops': ['simulator.run_loop', 'analysis.analysis_loop', 'observer.observer_step'],
 }
 
 _CHILD = textwrap.dedent("""

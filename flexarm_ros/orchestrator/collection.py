@@ -41,6 +41,7 @@ from flexarm_ros.contract.stamps import index_from_ns
 from flexarm_ros.contract.topics import (
     CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENTS_QOS, LAYOUTS, NAMESPACE, SENSOR_QOS, Topics)
 from flexarm_ros.core.observer import FIELDS, observer_step
+from flexarm_ros.core.params import params_scalar
 from flexarm_ros.core.perturbations import perturbations_from_events, split_applied_torque
 from flexarm_ros.core.simulator import SERIES
 from flexarm_ros.nodes.drain import Drained, DrainedSubscriptions, take_all
@@ -476,6 +477,7 @@ class Collector(DrainedSubscriptions, Node):
         gamma = np.asarray(obs.gamma, dtype=float)
         kp = np.asarray(sc.controller.kp, dtype=float)
         kd = np.asarray(sc.controller.kd, dtype=float)
+        p = params_scalar(sc.model)  # the kernels' record, as the nodes and loops pass it
         y = np.hstack([d['enc'], d['tip']])
         for k in range(n):
             xh, u, ref = d['xhat'][k], d['u'][k], d['ref'][k]
@@ -483,6 +485,5 @@ class Collector(DrainedSubscriptions, Node):
                     or np.isnan(u[0]) or np.isnan(ref[0]):
                 continue
             _, lam[k], dls[k] = observer_step(xh, y[k], u, ref, self.dt, field, gamma,
-                                              float(obs.eta), float(obs.sigma), kp, kd,
-                                              sc.model)
+                                              float(obs.eta), float(obs.sigma), kp, kd, p)
         return lam, dls
