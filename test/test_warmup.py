@@ -69,3 +69,51 @@ def test_one_group_from_the_command_line(capsys):
     assert capsys.readouterr().out.startswith('warmup: plant in ')
     with pytest.raises(SystemExit):
         warmup.main(['--group', 'nope'])
+
+
+def test_main_starts_each_group_once_its_dependencies_are_done(monkeypatch, capsys):
+    """The groups without dependencies start at once; the loops start after all three ended."""
+    events = []
+
+    class FakeProcess:
+        def __init__(self, command):
+            self.name = command[-1]
+            self.polls = 0
+            events.append(('start', self.name))
+
+        def poll(self):
+            self.polls += 1
+            # the observer takes the longest, as it does (three polls against one)
+            if self.polls < (3 if self.name == 'observer' else 1):
+                return None
+            if ('end', self.name) not in events:
+                events.append(('end', self.name))
+            return 0
+
+        def wait(self):
+            return 0
+    monkeypatch.setattr(warmup.subprocess, 'Popen', FakeProcess)
+    monkeypatch.setattr(warmup.time, 'sleep', lambda seconds: None)
+    assert warmup.main([]) == 0
+    starts = [name for kind, name in events if kind == 'start']
+    assert sorted(starts) == sorted(warmup.GROUPS) and len(starts) == len(set(starts))
+    assert starts[:3] == ['observer', 'plant', 'residual']
+    loops = events.index(('start', 'loops'))
+    assert all(events.index(('end', name)) < loops for name in warmup.AFTER['loops'])
+    assert set(warmup.AFTER['loops']) == set(warmup.GROUPS) - {'loops'}
+    assert capsys.readouterr().out.startswith('warmup: done in ')
+
+
+def test_main_fails_when_a_group_fails(monkeypatch):
+    class Failing:
+        def __init__(self, command):
+            self.name = command[-1]
+
+        def poll(self):
+            return 1 if self.name == 'plant' else 0
+
+        def wait(self):
+            return 0
+    monkeypatch.setattr(warmup.subprocess, 'Popen', Failing)
+    monkeypatch.setattr(warmup.time, 'sleep', lambda seconds: None)
+    assert warmup.main([]) == 1

@@ -5,9 +5,10 @@ The kernels are cached on disk (:mod:`flexarm_ros.core._jit`); the first
 process that needs one compiles it, which takes tens of seconds for the
 offline loop. ``python -m flexarm_ros.core.warmup`` fills the cache before a
 run, a test session or a container image is used, with the work split over
-processes: the observer's kernels in one, those of the plant, the controller
-and the monitor in another, the residual detector's and the isolation's in a
-third, and once these are in the cache the offline loops
+processes: at once the observer's kernels in one, those of the plant, the
+controller and the monitor in another, the residual detector's and the
+isolation's in a third (:data:`AFTER`), and once all are in the cache the
+offline loops
 (:func:`~flexarm_ros.core.simulator.run_loop`,
 :func:`~flexarm_ros.core.analysis.analysis_loop`), whose callees are then
 loaded instead of compiled. Each group calls the kernels exactly as the
@@ -22,7 +23,7 @@ import time
 
 import numpy as np
 
-__all__ = ['GROUPS', 'compile_group', 'main']
+__all__ = ['AFTER', 'GROUPS', 'compile_group', 'main']
 
 
 def _observer():
@@ -78,13 +79,20 @@ def _offline_loops():
                   np.asarray(ctrl.kd, dtype=float), params_scalar(scenario.model))
 
 
-#: The groups, by name, in the order :func:`main` runs them: all but the
-#: last at once, then the last (whose callees the others compile).
+#: The groups, by name, in the order :func:`main` starts them.
 GROUPS = {
     'observer': _observer,
     'plant': _plant_controller_monitor,
     'residual': _residual,
     'loops': _offline_loops,
+}
+#: The groups each waits for: their callees are then loaded from the cache, not
+#: compiled a second time (the loops call the kernels of all the others).
+AFTER = {
+    'observer': (),
+    'plant': (),
+    'residual': (),
+    'loops': ('observer', 'plant', 'residual'),
 }
 
 
@@ -106,16 +114,26 @@ def main(argv=None):
     if args.group:
         print(f'warmup: {args.group} in {compile_group(args.group):.1f} s', flush=True)
         return 0
-    *first, last = GROUPS
     command = [sys.executable, '-m', 'flexarm_ros.core.warmup', '--group']
     start = time.perf_counter()
-    procs = [subprocess.Popen(command + [name]) for name in first]
-    codes = [proc.wait() for proc in procs]
-    if any(codes):
-        return 1
-    code = subprocess.call(command + [last])
+    running, done = {}, set()
+    while len(done) < len(GROUPS):
+        for name in GROUPS:
+            if name not in running and name not in done and set(AFTER[name]) <= done:
+                running[name] = subprocess.Popen(command + [name])
+        for name, proc in list(running.items()):
+            code = proc.poll()
+            if code is None:
+                continue
+            del running[name]
+            if code:
+                for other in running.values():
+                    other.wait()
+                return 1
+            done.add(name)
+        time.sleep(0.05)
     print(f'warmup: done in {time.perf_counter() - start:.1f} s', flush=True)
-    return code
+    return 0
 
 
 if __name__ == '__main__':
