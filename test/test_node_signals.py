@@ -102,3 +102,25 @@ def test_signal_at_any_moment_of_startup_exits_0(name, form, sig):
     bad = [(delay, code, err[-600:]) for delay, code, err in outcomes
            if code != 0 or 'Traceback' in err or '[FATAL]' in err]
     assert not bad, bad
+
+
+def test_a_signal_inside_an_llvmlite_callback_is_recorded_not_raised(monkeypatch):
+    """
+    A ctypes callback prints and drops an exception raised in it: the signal waits for ``run``.
+
+    numba compiles or loads a kernel through llvmlite's object-cache callbacks;
+    a SIGINT that lands in one is recorded (``run`` then skips the spin and
+    ends with status 0), while one anywhere else raises ``Interrupted``.
+    """
+    from flexarm_ros.nodes import signals
+    monkeypatch.setattr(signals, '_state', {'phase': 'starting', 'received': None})
+    namespace = {'handler': signals._handler, 'sys': sys}
+    code = compile('def _raw_object_cache_notify():\n'
+                   '    handler(2, sys._getframe())\n',
+                   '/site-packages/llvmlite/binding/executionengine.py', 'exec')
+    exec(code, namespace)
+    namespace['_raw_object_cache_notify']()
+    assert signals.received() == 2 and signals.phase() == 'starting'
+    with pytest.raises(signals.Interrupted):
+        signals._handler(15, sys._getframe())
+    assert signals.received() == 2 and signals.phase() == 'stopping'

@@ -72,7 +72,7 @@ def test_one_group_from_the_command_line(capsys):
 
 
 def test_main_starts_each_group_once_its_dependencies_are_done(monkeypatch, capsys):
-    """The groups without dependencies start at once; the loops start after all three ended."""
+    """The groups start as soon as the groups they wait for (AFTER) have ended."""
     events = []
 
     class FakeProcess:
@@ -97,9 +97,12 @@ def test_main_starts_each_group_once_its_dependencies_are_done(monkeypatch, caps
     assert warmup.main([]) == 0
     starts = [name for kind, name in events if kind == 'start']
     assert sorted(starts) == sorted(warmup.GROUPS) and len(starts) == len(set(starts))
-    assert starts[:3] == ['observer', 'plant', 'residual']
-    loops = events.index(('start', 'loops'))
-    assert all(events.index(('end', name)) < loops for name in warmup.AFTER['loops'])
+    assert starts[:2] == ['observer', 'plant']  # at once: the first poll of each
+    for name, after in warmup.AFTER.items():
+        begun = events.index(('start', name))
+        assert all(events.index(('end', dep)) < begun for dep in after), (name, events)
+    # the residual group starts while the observer still runs, after the plant's
+    assert events.index(('start', 'residual')) < events.index(('end', 'observer'))
     assert set(warmup.AFTER['loops']) == set(warmup.GROUPS) - {'loops'}
     assert capsys.readouterr().out.startswith('warmup: done in ')
 

@@ -5,10 +5,10 @@ The kernels are cached on disk (:mod:`flexarm_ros.core._jit`); the first
 process that needs one compiles it, which takes tens of seconds for the
 offline loop. ``python -m flexarm_ros.core.warmup`` fills the cache before a
 run, a test session or a container image is used, with the work split over
-processes: at once the observer's kernels in one, those of the plant, the
-controller and the monitor in another, the residual detector's and the
-isolation's in a third (:data:`AFTER`), and once all are in the cache the
-offline loops
+processes (:data:`AFTER`): at once the observer's kernels in one and those of
+the plant, the controller and the monitor in another, then the residual
+detector's and the isolation's once the plant's are in the cache, and once all
+are the offline loops
 (:func:`~flexarm_ros.core.simulator.run_loop`,
 :func:`~flexarm_ros.core.analysis.analysis_loop`), whose callees are then
 loaded instead of compiled. Each group calls the kernels exactly as the
@@ -86,12 +86,16 @@ GROUPS = {
     'residual': _residual,
     'loops': _offline_loops,
 }
-#: The groups each waits for: their callees are then loaded from the cache, not
-#: compiled a second time (the loops call the kernels of all the others).
+#: The groups each waits for. The loops call the kernels of all the others, which
+#: they then load from the cache. The residual group compiles a kernel of the
+#: plant's (``rigid_point_jacobian``) for other argument types: numba's cache index
+#: is read, extended and written back without a lock, so two processes saving
+#: signatures of one kernel at once can lose one (the next process needing it
+#: compiles it again). The observer shares kernels with both for the same types only.
 AFTER = {
     'observer': (),
     'plant': (),
-    'residual': (),
+    'residual': ('plant',),
     'loops': ('observer', 'plant', 'residual'),
 }
 

@@ -18,7 +18,10 @@ that depends on the phase of the process:
 * ``starting`` (from :func:`begin`: ``rclpy.init``, the node's constructor
   and its kernel warm-up): raise :class:`Interrupted`, a ``BaseException``
   that is not ``KeyboardInterrupt``; :func:`flexarm_ros.nodes.common.run`
-  catches it, cleans up and returns 0;
+  catches it, cleans up and returns 0. Inside one of llvmlite's ctypes
+  callbacks (numba compiling or loading a kernel), where ctypes would print
+  the exception and drop it, only record the signal: the constructor goes on,
+  and ``run`` sees the signal before it spins and ends as cleanly;
 * ``spinning``: only record the signal; rclpy's own handler (installed by
   ``rclpy.init``, which chains to this one) shuts the context down and wakes
   the executor, so the spin loop ends between callbacks, never inside one;
@@ -50,10 +53,24 @@ class Interrupted(BaseException):
 _state = {'phase': None, 'received': None}
 
 
+#: llvmlite's ctypes callbacks (numba's object cache, while a kernel compiles or
+#: loads): an exception raised in them is printed and lost.
+_CALLBACKS = frozenset({'_raw_object_cache_notify', '_raw_object_cache_getbuffer'})
+
+
+def _in_callback(frame):
+    """Whether ``frame`` runs inside one of llvmlite's ctypes callbacks."""
+    while frame is not None:
+        if frame.f_code.co_name in _CALLBACKS and 'llvmlite' in frame.f_code.co_filename:
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _handler(signum, frame):
     if _state['received'] is None:
         _state['received'] = signum
-    if _state['phase'] == 'starting':
+    if _state['phase'] == 'starting' and not _in_callback(frame):
         _state['phase'] = 'stopping'
         raise Interrupted(signum)
 
