@@ -55,7 +55,10 @@ def pytest_configure(config):
     fd, path = tempfile.mkstemp(prefix='flexarm-warmup-', suffix='.lock')
     fcntl.flock(fd, fcntl.LOCK_EX)
     # the warm-up inherits the locked file: the lock goes with its end (or its death)
-    proc = subprocess.Popen([sys.executable, '-m', 'flexarm_ros.core.warmup'],
+    # the residual detector's kernels compile where first used: the group costs the
+    # session more than the compiles it spares (measured on two cores)
+    proc = subprocess.Popen([sys.executable, '-m', 'flexarm_ros.core.warmup',
+                             '--skip', 'residual'],
                             pass_fds=[fd], stdout=subprocess.DEVNULL)
     os.close(fd)
     config.flexarm_warmup = (path, proc)

@@ -114,13 +114,15 @@ def main(argv=None):
         description='Compile the numba kernels of the nodes and the simulator into the cache.')
     parser.add_argument('--group', choices=sorted(GROUPS),
                         help='compile one group in this process (what the others run)')
+    parser.add_argument('--skip', action='append', default=[], choices=sorted(GROUPS),
+                        help='leave a group out (repeatable); its kernels compile on first use')
     args = parser.parse_args(argv)
     if args.group:
         print(f'warmup: {args.group} in {compile_group(args.group):.1f} s', flush=True)
         return 0
     command = [sys.executable, '-m', 'flexarm_ros.core.warmup', '--group']
     start = time.perf_counter()
-    running, done = {}, set()
+    running, done = {}, set(args.skip)
     while len(done) < len(GROUPS):
         for name in GROUPS:
             if name not in running and name not in done and set(AFTER[name]) <= done:
