@@ -55,8 +55,8 @@ def pytest_configure(config):
     fd, path = tempfile.mkstemp(prefix='flexarm-warmup-', suffix='.lock')
     fcntl.flock(fd, fcntl.LOCK_EX)
     # the warm-up inherits the locked file: the lock goes with its end (or its death)
-    # the residual detector's kernels compile where first used: the group costs the
-    # session more than the compiles it spares (measured on two cores)
+    # the residual detector's kernels compile where first used: with the group, clean-clone
+    # CI took 294 s of tests and 527 s of CPU, without it 264 s and 449 s (two cores)
     proc = subprocess.Popen([sys.executable, '-m', 'flexarm_ros.core.warmup',
                              '--skip', 'residual'],
                             pass_fds=[fd], stdout=subprocess.DEVNULL)

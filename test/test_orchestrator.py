@@ -563,6 +563,9 @@ def test_cli_ctrl_c_shuts_the_graph_down(tmp_path):
                str(bag_path))
     try:
         wait_for(lambda: cli.seen('stepping started'), 90.0, 'the plant to start')
+        # the plant logs the start before it publishes sample 0: a SIGINT at once could
+        # stop the recorder before the first /clock reached it (seen once under load)
+        time.sleep(1.0)
         pids = cli.pids()
         t0 = time.monotonic()
         cli.proc.send_signal(signal.SIGINT)
@@ -577,7 +580,7 @@ def test_cli_ctrl_c_shuts_the_graph_down(tmp_path):
     wait_for(lambda: all(_gone(pid) for pid in pids.values()), 10.0, 'the nodes to exit')
     # the recorder was stopped with the graph: a complete file (it opens without
     # allow_truncated), named in the summary. How many steps were taken before
-    # the SIGINT depends on the machine's load: at least /clock 0 is in.
+    # the SIGINT depends on the machine's load: 1 s after the start, some are in.
     with open_bag(bag_path) as bag:
         assert '/intr/sim/state' in bag.topics
         assert bag.topics['/clock'].message_count > 0

@@ -120,3 +120,21 @@ def test_main_fails_when_a_group_fails(monkeypatch):
     monkeypatch.setattr(warmup.subprocess, 'Popen', Failing)
     monkeypatch.setattr(warmup.time, 'sleep', lambda seconds: None)
     assert warmup.main([]) == 1
+
+
+def test_skip_leaves_a_group_out(monkeypatch):
+    started = []
+
+    class Done:
+        def __init__(self, command):
+            started.append(command[-1])
+
+        def poll(self):
+            return 0
+
+        def wait(self):
+            return 0
+    monkeypatch.setattr(warmup.subprocess, 'Popen', Done)
+    monkeypatch.setattr(warmup.time, 'sleep', lambda seconds: None)
+    assert warmup.main(['--skip', 'residual']) == 0
+    assert sorted(started) == ['loops', 'observer', 'plant']  # the loops do not wait for it
