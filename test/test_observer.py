@@ -14,9 +14,12 @@ import numpy as np
 import pytest
 
 from flexarm_ros.core import observer
+from flexarm_ros.core.analysis import AnalysisSettings, observer_health
 from flexarm_ros.core.observer import DriftObserver, observer_rhs, observer_step, phi_jacobian
 from flexarm_ros.core.params import model_params, params_scalar
 from flexarm_ros.core.plant import plant_step
+from flexarm_ros.core.scenario import apply_overrides, load_scenario
+from flexarm_ros.core.simulator import Simulation
 
 EPS = np.finfo(float).eps
 NOTE = {
@@ -439,3 +442,19 @@ def test_drift_observer_rejects_bad_settings(kwargs, match):
 
 def test_fields_table():
     assert observer.FIELDS == {'open_loop': 0, 'closed_loop': 1}
+
+
+def test_observer_health_equals_the_offline_loops_account():
+    """``flexarm-run``'s lambda_min and DLS from collected rows equal the offline loop's."""
+    sc = apply_overrides(load_scenario('actuator_fault'),
+                         ['duration=0.5', 'events[0].start=0.25', 'observer.eta=0.00005'])
+    series = Simulation.from_scenario(sc).run()
+    xhat = series['xhat'].copy()
+    xhat[7] = np.nan  # a sample the collector did not get
+    lam, dls = observer_health(xhat, series['y'], series['u'], series['ref'], sc.dt,
+                               AnalysisSettings.from_scenario(sc))
+    keep = np.arange(len(lam)) != 7
+    assert np.array_equal(lam[keep], series['lambda_min'][keep])
+    assert np.array_equal(dls[keep], series['dls'][keep])
+    assert math.isnan(lam[7]) and not dls[7]
+    assert 0 < series['dls'].sum() < len(lam)  # both of Algorithm 1's branches are taken

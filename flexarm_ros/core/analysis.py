@@ -35,10 +35,11 @@ import numpy as np
 from flexarm_ros.core._jit import njit
 from flexarm_ros.core.model import _clamped_angles_into
 from flexarm_ros.core.monitor import monitor_epsilon, monitor_update, NOT_ACTIVE
-from flexarm_ros.core.observer import _observer_step_ws, _observer_workspace, FIELDS
+from flexarm_ros.core.observer import (_observer_step_ws, _observer_workspace, FIELDS,
+                                       observer_step)
 from flexarm_ros.core.params import params_scalar
 
-__all__ = ['AnalysisSettings', 'RerunResult', 'analysis_loop', 'rerun']
+__all__ = ['AnalysisSettings', 'RerunResult', 'analysis_loop', 'observer_health', 'rerun']
 
 
 class AnalysisSettings:
@@ -263,6 +264,47 @@ def _matrix(value, n, width, name):
     if arr.ndim != 2 or arr.shape != (n, width):
         raise ValueError(f'{name}: expected shape ({n}, {width}), got {arr.shape}')
     return arr
+
+
+def observer_health(xhat, y, u, ref, dt, settings):
+    """
+    ``lambda_min`` and the DLS choice of each observer step, from given estimates.
+
+    What ``flexarm-run`` reports of a graph run's observer (which publishes
+    them at 1 Hz on ``/diagnostics`` only): the step from ``xhat_k`` with
+    ``y_k``, ``u_k`` and ``ref_k`` held, as the node takes it.
+
+    Parameters
+    ----------
+    xhat, y, u, ref : array_like
+        Rows (n, 8), (n, 3), (n, 2) and (n, 4); a row with a NaN in any of
+        them (a sample not collected) is skipped.
+    dt : float
+        Step [s].
+    settings : AnalysisSettings
+        The observer's model, field, gains, ``eta`` and ``sigma``.
+
+    Returns
+    -------
+    lambda_min : ndarray (n,)
+        NaN where skipped.
+    dls : ndarray of bool (n,)
+
+    """
+    xhat, y, u, ref = (np.asarray(a, dtype=float) for a in (xhat, y, u, ref))
+    n = len(xhat)
+    lam = np.full(n, np.nan)
+    dls = np.zeros(n, dtype=np.bool_)
+    field = FIELDS[settings.field]
+    p = params_scalar(settings.params)  # the kernels' record, as the nodes and loops pass it
+    for k in range(n):
+        if np.isnan(xhat[k, 0]) or np.isnan(y[k, 0]) or np.isnan(y[k, 2]) \
+                or np.isnan(u[k, 0]) or np.isnan(ref[k, 0]):
+            continue
+        _, lam[k], dls[k] = observer_step(xhat[k], y[k], u[k], ref[k], float(dt), field,
+                                          settings.gamma, settings.eta, settings.sigma,
+                                          settings.kp, settings.kd, p)
+    return lam, dls
 
 
 def rerun(y, u, ref, dt, settings, k0=0):

@@ -56,7 +56,7 @@ from .monitor import monitor_update
 from .sensors import _saturate_inplace
 
 __all__ = ['DETECTORS', 'N_AUG', 'RESIDUAL_DETECTORS', 'STATE_SIZE', 'U_TAU', 'ResidualDetector',
-           'measurement_variances',
+           'measurement_variances', 'prime',
            'residual_detection', 'residual_flag_series', 'residual_flag_update',
            'residual_init', 'residual_series', 'residual_step']
 
@@ -454,6 +454,21 @@ class ResidualDetector:
             raise ValueError('residual detector: the step left the finite numbers; '
                              'state unchanged')
         return flag
+
+
+def prime(detector, isolator, dt):
+    """
+    Compile (or load) the kernels of a detector and its isolation, then reset both.
+
+    One zero sample through :meth:`ResidualDetector.update` and
+    :meth:`~flexarm_ros.core.isolation.Isolator.update`, with the argument
+    types the monitor node passes: what the node does at start and what
+    ``python -m flexarm_ros.core.warmup`` does ahead of it.
+    """
+    y, u = np.zeros(3), np.zeros(2)
+    isolator.update(detector.update(y, u, 0.0, float(dt)), 0.0, detector.disturbance, u, y, 0.0)
+    detector.reset()
+    isolator.reset()
 
 
 def residual_detection(t, y, u, dt, p, monitor, sensors):

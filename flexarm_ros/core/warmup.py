@@ -50,33 +50,25 @@ def _residual():
     """Compile the monitor node's residual detector and isolation (``monitor.detector`` both)."""
     from flexarm_ros.core.isolation import Isolator
     from flexarm_ros.core.params import model_params, params_scalar
-    from flexarm_ros.core.residual import ResidualDetector
+    from flexarm_ros.core.residual import prime, ResidualDetector
     p = params_scalar(model_params())
     detector = ResidualDetector(p, (0.01, 0.01), 0.1, (1e-6, 1e-6, 1e-6), 1e-3, 1e-2, 0.05,
                                 0.5, (0.0, 0.0), (0.01, 0.0))
-    y, u = np.zeros(3), np.zeros(2)
-    Isolator(p, (0.01, 0.01), 0.5).update(detector.update(y, u, 0.0, 1e-3), 0.0,
-                                          detector.disturbance, u, y, 0.0)
+    prime(detector, Isolator(p, (0.01, 0.01), 0.5), 1e-3)
 
 
 def _offline_loops():
-    from flexarm_ros.core.analysis import AnalysisSettings, rerun
-    from flexarm_ros.core.observer import FIELDS, observer_step
-    from flexarm_ros.core.params import params_scalar
+    from flexarm_ros.core.analysis import AnalysisSettings, observer_health, rerun
     from flexarm_ros.core.scenario import apply_overrides, load_scenario
     from flexarm_ros.core.simulator import Simulation
     scenario = apply_overrides(load_scenario('nominal'),
                                ['duration=0.01', 'monitor.detector=both'])
     series = Simulation.from_scenario(scenario).run()
-    rerun(series['y'], series['u'], series['ref'], scenario.dt,
-          AnalysisSettings.from_scenario(scenario))
+    settings = AnalysisSettings.from_scenario(scenario)
+    rerun(series['y'], series['u'], series['ref'], scenario.dt, settings)
     # flexarm-run's account of the observer steps (lambda_min, DLS) from collected rows
-    obs, ctrl = scenario.observer, scenario.controller
-    rows = np.zeros((2, 8))
-    observer_step(rows[0], np.zeros((2, 3))[0], rows[0, :2], rows[0, :4], scenario.dt,
-                  FIELDS[obs.field], np.asarray(obs.gamma, dtype=float), float(obs.eta),
-                  float(obs.sigma), np.asarray(ctrl.kp, dtype=float),
-                  np.asarray(ctrl.kd, dtype=float), params_scalar(scenario.model))
+    observer_health(series['xhat'][:2], series['y'][:2], series['u'][:2], series['ref'][:2],
+                    scenario.dt, settings)
 
 
 #: The groups, by name, in the order :func:`main` starts them.

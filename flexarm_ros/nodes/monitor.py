@@ -66,13 +66,14 @@ from std_msgs.msg import Float64, UInt8
 from flexarm_ros.contract.codec import decode_stamp, encode_float64, encode_uint8, MessageError
 from flexarm_ros.contract.diagnostics import (
     FLAG_STATUS, isolation_status, monitor_status, residual_status)
+from flexarm_ros.contract.stamps import stamp_ns
 from flexarm_ros.contract.topics import (
     COMMAND_PUB_QOS, DEEP_SENSOR_QOS, ISOLATION_QOS, LAYOUTS, MONITOR_STAMPED_NAMES, Topics)
 from flexarm_ros.core.isolation import describe, Isolator
 from flexarm_ros.core.monitor import Monitor
 from flexarm_ros.core.pairing import HOLD, RESTART, StampBuffer, StreamGuard
 from flexarm_ros.core.params import params_scalar
-from flexarm_ros.core.residual import (measurement_variances, RESIDUAL_DETECTORS,
+from flexarm_ros.core.residual import (measurement_variances, prime, RESIDUAL_DETECTORS,
                                        ResidualDetector)
 from flexarm_ros.nodes.common import FlexarmNode, node_specs, run, ViewerCopy
 from flexarm_ros.nodes.params import check_model
@@ -147,11 +148,11 @@ class MonitorNode(FlexarmNode):
         #: ``estimated_encoders`` writers matched so far (the matched event's total).
         self.estimate_publishers = 0
         self._new_writer = False
-        #: Wall time at which estimates resumed after a gap with no new writer noted yet.
+        #: ``(wall time, the gap as text)`` of estimates that resumed after a gap with no
+        #: new writer noted yet.
         self._resumed_after_gap = None
         self._last_estimate_wall = None
         self._last_estimate_ns = None
-        self._dt_ns = round(float(values['dt']) * 1e9)
         self._last_ns = None
         self._last_second = -1
         self._last_flag = None
@@ -179,11 +180,7 @@ class MonitorNode(FlexarmNode):
         values = self.param_values
         self.dt = float(values['dt'])
         self.residual, self.isolator = self._build_residual(values)
-        y, u = np.zeros(3), np.zeros(2)  # compile the kernels, then start afresh
-        self.isolator.update(self.residual.update(y, u, 0.0, self.dt), 0.0,
-                             self.residual.disturbance, u, y, 0.0)
-        self.residual.reset()
-        self.isolator.reset()
+        prime(self.residual, self.isolator, self.dt)  # compile the kernels, start afresh
         self.residual_samples = 0
         self.decisions = 0
         self._res_last_ns = None
@@ -231,7 +228,6 @@ class MonitorNode(FlexarmNode):
             self.isolator.window = iso.window
         for guard in self.stream_guards.values():
             guard.confirm = self.param_values['restart_confirm']
-        self._dt_ns = round(float(self.param_values['dt']) * 1e9)
 
     def encoders_callback(self, data):
         """Store the measured clamped angles of a sample."""
@@ -273,7 +269,8 @@ class MonitorNode(FlexarmNode):
             return ''
         if now - last > RESTART_GAP:
             return f'{now - last:.2f} s'
-        if None not in (ns, last_ns) and ns - last_ns > RESTART_SKIP * self._dt_ns:
+        if None not in (ns, last_ns) and \
+                ns - last_ns > stamp_ns(RESTART_SKIP, self.param_values['dt']):
             return f'{(ns - last_ns) / 1e9:.3f} s of sim time'
         return ''
 

@@ -323,8 +323,8 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
     def _resolve_topics(self, names):
         """Return the resolved names of the ``topics`` parameter (empty: unset, every topic)."""
         out = []
-        for name in names:
-            if not isinstance(name, str) or not name.strip():
+        for name in names:  # strings: the schema's check
+            if not name.strip():
                 raise ValueError(f'topics: expected topic names, got {name!r}')
             try:
                 resolved = self.resolve_topic_name(name.strip())

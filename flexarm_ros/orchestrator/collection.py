@@ -40,8 +40,7 @@ from flexarm_ros.contract.diagnostics import status_name
 from flexarm_ros.contract.stamps import index_from_ns
 from flexarm_ros.contract.topics import (
     CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENTS_QOS, LAYOUTS, NAMESPACE, SENSOR_QOS, Topics)
-from flexarm_ros.core.observer import FIELDS, observer_step
-from flexarm_ros.core.params import params_scalar
+from flexarm_ros.core.analysis import AnalysisSettings, observer_health
 from flexarm_ros.core.perturbations import perturbations_from_events, split_applied_torque
 from flexarm_ros.core.simulator import SERIES
 from flexarm_ros.nodes.drain import Drained, DrainedSubscriptions, take_all
@@ -464,26 +463,11 @@ class Collector(DrainedSubscriptions, Node):
             flag[k] = last
         out['epsilon'] = eps
         out['flag'] = flag
-        out['lambda_min'], out['dls'] = self._observer_health(d, n)
+        out['lambda_min'], out['dls'] = self._observer_health(d)
         return {key: out[key] for key in SERIES}
 
-    def _observer_health(self, d, n):
+    def _observer_health(self, d):
         """``lambda_min`` and ``dls`` of the observer steps from the collected estimates."""
-        sc = self.scenario
-        lam = np.full(n, np.nan)
-        dls = np.zeros(n, dtype=np.bool_)
-        obs = sc.observer
-        field = FIELDS[obs.field]
-        gamma = np.asarray(obs.gamma, dtype=float)
-        kp = np.asarray(sc.controller.kp, dtype=float)
-        kd = np.asarray(sc.controller.kd, dtype=float)
-        p = params_scalar(sc.model)  # the kernels' record, as the nodes and loops pass it
         y = np.hstack([d['enc'], d['tip']])
-        for k in range(n):
-            xh, u, ref = d['xhat'][k], d['u'][k], d['ref'][k]
-            if np.isnan(xh[0]) or np.isnan(y[k, 0]) or np.isnan(y[k, 2]) \
-                    or np.isnan(u[0]) or np.isnan(ref[0]):
-                continue
-            _, lam[k], dls[k] = observer_step(xh, y[k], u, ref, self.dt, field, gamma,
-                                              float(obs.eta), float(obs.sigma), kp, kd, p)
-        return lam, dls
+        return observer_health(d['xhat'], y, d['u'], d['ref'], self.dt,
+                               AnalysisSettings.from_scenario(self.scenario))
