@@ -111,3 +111,36 @@ def test_core_imports_without_rclpy():
     assert not result['attempted_by'], (
         f'core modules tried to import ROS modules: {result["attempted_by"]}')
     assert not result['loaded'], f'ROS modules loaded by the core: {result["loaded"]}'
+
+
+#: The modules of the processes that run no kernel (the recorder, the injector,
+#: flexarm-replay) and the layers they build on: none may load numba, which costs
+#: every such process a few tenths of a second at its start.
+NUMBA_FREE = ['flexarm_ros.core.names', 'flexarm_ros.core.scenario', 'flexarm_ros.schema',
+              'flexarm_ros.contract.codec', 'flexarm_ros.contract.diagnostics',
+              'flexarm_ros.contract.topics', 'flexarm_ros.bag', 'flexarm_ros.replay',
+              'flexarm_ros.cli.replay', 'flexarm_ros.nodes.events', 'flexarm_ros.nodes.common',
+              'flexarm_ros.nodes.injector', 'flexarm_ros.nodes.recorder']
+
+_NUMBA_CHILD = textwrap.dedent("""
+    import importlib
+    import json
+    import sys
+
+    for name in json.loads(sys.argv[1]):
+        importlib.import_module(name)
+        if 'numba' in sys.modules:
+            print(json.dumps(name))
+            break
+    else:
+        importlib.import_module('flexarm_ros.core.observer')  # the check itself can see numba
+        print(json.dumps(None if 'numba' in sys.modules else 'the check'))
+""")
+
+
+def test_the_processes_that_run_no_kernel_do_not_load_numba():
+    proc = subprocess.run([sys.executable, '-c', _NUMBA_CHILD, json.dumps(NUMBA_FREE)],
+                          cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f'child failed:\n{proc.stdout}\n{proc.stderr}'
+    first = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert first is None, f'numba was loaded by importing {first} (or the check is broken)'

@@ -62,8 +62,8 @@ from flexarm_ros.contract.topics import (
     full_topic, JOINTS, LAYOUTS, MONITOR_STAMPED_NAMES, NAMESPACE, normalize_namespace,
     STATE_NAMES, TIP_NAME, TOPICS, Topics)
 from flexarm_ros.core.geometry import arm_scene
-from flexarm_ros.core.isolation import RESULT_FIELDS
 from flexarm_ros.core.model import clamped_angles
+from flexarm_ros.core.names import RESULT_FIELDS
 from flexarm_ros.core.sampling import PeriodSampler, sample_due
 from flexarm_ros.schema import setting
 

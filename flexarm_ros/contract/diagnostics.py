@@ -14,7 +14,7 @@ import numpy as np
 
 from flexarm_ros.contract.stamps import stamp_from_ns
 from flexarm_ros.contract.topics import NAMESPACE, normalize_namespace
-from flexarm_ros.core.isolation import describe, RESULT_FIELDS
+from flexarm_ros.core.names import describe, RESULT_FIELDS
 
 __all__ = [
     'COMPONENTS',
@@ -180,8 +180,8 @@ def isolation_status(namespace, result):
     Returns
     -------
     diagnostic_msgs.msg.DiagnosticStatus
-        Level WARN, message :func:`~flexarm_ros.core.isolation.describe`,
-        values the :data:`~flexarm_ros.core.isolation.RESULT_FIELDS` (``repr``
+        Level WARN, message :func:`~flexarm_ros.core.names.describe`,
+        values the :data:`~flexarm_ros.core.names.RESULT_FIELDS` (``repr``
         of the floats: exact).
 
     """

@@ -78,8 +78,8 @@ class Topics:
     #: The residual detector's flag (1, 2, 3; no stamp, as ``monitor/flag``).
     RESIDUAL_FLAG = 'monitor/residual_flag'
     #: The isolation decisions (``diagnostic_msgs/DiagnosticStatus``, level WARN,
-    #: message :func:`~flexarm_ros.core.isolation.describe`, values the
-    #: :data:`~flexarm_ros.core.isolation.RESULT_FIELDS`), one per decision.
+    #: message :func:`~flexarm_ros.core.names.describe`, values the
+    #: :data:`~flexarm_ros.core.names.RESULT_FIELDS`), one per decision.
     ISOLATION = 'monitor/isolation'
     #: The arm drawn for Foxglove and RViz (``visualization_msgs/MarkerArray``,
     #: :mod:`flexarm_ros.contract.markers`).

@@ -24,6 +24,7 @@ import math
 import numpy as np
 
 from ._jit import njit
+from .names import REFERENCE_KINDS
 
 __all__ = [
     'PDController',
@@ -32,8 +33,6 @@ __all__ = [
     'pd_law',
     'reference_eval',
 ]
-
-REFERENCE_KINDS = {'sinusoid': 0, 'setpoint': 1, 'waypoints': 2}
 
 
 @njit

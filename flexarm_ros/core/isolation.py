@@ -64,22 +64,18 @@ import numpy as np
 
 from ._jit import njit
 from .model import rigid_point_jacobian
+from .names import CLASSES, describe, RESULT_FIELDS
 
 __all__ = ['CLASSES', 'ISO_SIZE', 'Isolator', 'MIN_FIT', 'MIN_SLOPE', 'RATIO', 'RESULT_FIELDS',
            'SKIP',
            'describe', 'isolation_init', 'isolation_series', 'isolation_update']
 
-#: Decision codes: 0 none yet, then the classes.
-CLASSES = {0: 'none', 1: 'actuator fault', 2: 'collision', 3: 'joint 1: motor 1 or link 1'}
 #: Share of the window left out at its start (the filter's rise after the onset).
 SKIP = 0.4
 #: Default decision constants: direction ratio, least loss slope, least explained share.
 RATIO = 0.3
 MIN_SLOPE = 0.1
 MIN_FIT = 0.6
-#: Fields of a result row.
-RESULT_FIELDS = ('decided', 'class', 'motor', 'link', 'torque_1', 'torque_2', 'efficiency',
-                 'force_x', 'force_y', 'time', 'window_start', 'follows')
 _N_RES = len(RESULT_FIELDS)
 # sums: n, then per joint (u, d, uu, ud, dd), the measured angles (2)
 _SUMS = 1 + 10 + 2
@@ -307,27 +303,3 @@ class Isolator:
                                      np.asarray(y, dtype=float), float(t), self.window,
                                      self.thresholds, self.ratio, self.min_slope,
                                      self.min_fit, self.params))
-
-
-def describe(result):
-    """One line for a decision dict (:attr:`Isolator.result`): class, where, size."""
-    if not result.get('decided'):
-        return 'no decision'
-    cls = int(result['class'])
-    if cls == 1:
-        motor = int(result['motor'])
-        change = result[f'torque_{motor}']
-        text = f'actuator fault on motor {motor}: torque change {change:+.3f} N m'
-        if math.isfinite(result['efficiency']):
-            text += f', efficiency {result["efficiency"]:.2f}'
-        return text
-    if cls == 2:
-        return (f'collision on link {int(result["link"])}: force at the tip equivalent '
-                f'({result["force_x"]:+.2f}, {result["force_y"]:+.2f}) N')
-    text = (f'torque on joint 1 (motor 1 or link 1, one direction): '
-            f'{result["torque_1"]:+.3f} N m; ')
-    if result.get('follows') == 1.0:
-        eff = result['efficiency']
-        return text + 'its course follows the command (' + (
-            f'as a loss: efficiency {eff:.2f}' if math.isfinite(eff) else 'as a stuck motor') + ')'
-    return text + 'its course does not follow the command'

@@ -37,6 +37,7 @@ from ._jit import njit
 from .linalg import _cholesky_into, _cholesky_solve_into, _min_eig_sym8_inplace
 from .model import (_accel_terms, _clamped_angles_into, _mass_terms, _outputs_into,
                     _solve_mass_terms, clamped_angles)
+from .names import FIELDS
 from .params import params_record
 
 __all__ = [
@@ -47,9 +48,6 @@ __all__ = [
     'observer_step',
     'phi_jacobian',
 ]
-
-#: Field names and their codes in the kernels.
-FIELDS = {'open_loop': 0, 'closed_loop': 1}
 
 
 @njit

@@ -31,6 +31,7 @@ import numpy as np
 
 from ._jit import njit
 from .model import clamped_angles, generalized_input, point_jacobian, rigid_point_jacobian
+from .names import COLLISION_PRESETS, FAULT_MODES, MAPPINGS
 
 __all__ = [
     'perturbations_from_events',
@@ -47,10 +48,6 @@ __all__ = [
     'collision_table',
     'fault_table',
 ]
-
-FAULT_MODES = {'efficiency': 0, 'stuck': 1, 'zero': 2, 'bias': 3}
-MAPPINGS = {'paper': 0, 'full': 1}
-COLLISION_PRESETS = {'O1': (1, 1.0), 'O2e': (2, 1.0)}
 
 
 class Fault:

@@ -53,6 +53,7 @@ from ._jit import njit
 from .model import (_outputs_into, accel, accel_jacobian, coriolis, generalized_input,
                     input_matrix, mass_matrix, output_matrix, solve_mass)
 from .monitor import monitor_update
+from .names import DETECTORS, RESIDUAL_DETECTORS
 from .sensors import _saturate_inplace
 
 __all__ = ['DETECTORS', 'N_AUG', 'RESIDUAL_DETECTORS', 'STATE_SIZE', 'U_TAU', 'ResidualDetector',
@@ -60,9 +61,6 @@ __all__ = ['DETECTORS', 'N_AUG', 'RESIDUAL_DETECTORS', 'STATE_SIZE', 'U_TAU', 'R
            'residual_detection', 'residual_flag_series', 'residual_flag_update',
            'residual_init', 'residual_series', 'residual_step']
 
-#: The choices of ``monitor.detector``, and those that run the residual detector.
-DETECTORS = ('paper', 'residual', 'both')
-RESIDUAL_DETECTORS = ('residual', 'both')
 #: Size of the augmented state ``(q, qdot, d)``.
 N_AUG = 10
 _P0 = 10

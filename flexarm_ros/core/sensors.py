@@ -15,16 +15,12 @@ import numpy as np
 
 from ._jit import njit
 from .model import _outputs_into
+from .names import SENSOR_PROFILES
 
 __all__ = ['PROFILES', 'SensorModel', 'quantize', 'saturate', 'sense']
 
-#: Defaults of the two profiles; a scenario may override any key.
-PROFILES = {
-    'ideal': {'encoder_cpr': 0, 'tip_noise_std': 0.0, 'torque_limit': (0.0, 0.0),
-              'command_timeout': 0.0, 'seed': 0},
-    'realistic': {'encoder_cpr': 16384, 'tip_noise_std': 1e-4, 'torque_limit': (10.0, 5.0),
-                  'command_timeout': 0.05, 'seed': 0},
-}
+#: Defaults of the two profiles (:data:`~flexarm_ros.core.names.SENSOR_PROFILES`).
+PROFILES = SENSOR_PROFILES
 
 
 @njit

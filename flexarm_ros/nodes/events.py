@@ -10,7 +10,6 @@ import json
 import yaml
 
 from flexarm_ros.core.scenario import MAX_DURATION, scenario_from_dict
-from flexarm_ros.core.simulator import Simulation
 from flexarm_ros.core.yamlsafe import safe_load
 
 __all__ = ['parse_events', 'read_events']
@@ -76,8 +75,10 @@ def parse_events(text):
         If the text is not YAML or an event is invalid (the message names it).
 
     """
+    # imported here: the injector and the recorder read events without loading the kernels
+    from flexarm_ros.core.perturbations import perturbations_from_events
     data = read_events(text)
     scenario = scenario_from_dict(
         {'name': 'plant', 'duration': MAX_DURATION, 'initial_state': [0.0] * 8,
          'events': data}, source='parameter events')
-    return Simulation.from_scenario(scenario).perturbations
+    return perturbations_from_events(scenario.events)

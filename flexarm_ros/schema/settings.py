@@ -7,21 +7,19 @@ Scenario files (:mod:`flexarm_ros.core.scenario`), node parameters
 (``python -m flexarm_ros.schema --markdown``) all read :data:`SETTINGS`.
 Adding a parameter means adding one :class:`~flexarm_ros.schema.setting.Setting`
 here. Names of choices come from the kernels' code tables (fault modes, force
-mappings, observer fields, reference types, integrators) and the sensor
-profiles from :data:`flexarm_ros.core.sensors.PROFILES`, so each is listed once.
+mappings, observer fields, reference types, integrators), the sensor profiles
+and the collision points from :mod:`flexarm_ros.core.names`, so each is listed
+once (and the schema loads no numba).
 """
 
 import json
 import math
 import types
 
-from flexarm_ros.core.controller import REFERENCE_KINDS
+from flexarm_ros.core import names
 from flexarm_ros.core.integrators import INTEGRATORS
-from flexarm_ros.core.observer import FIELDS
+from flexarm_ros.core.names import DETECTORS, FIELDS, REFERENCE_KINDS
 from flexarm_ros.core.params import MODEL_KEYS, NONNEGATIVE_MODEL_KEYS, POSITIVE_MODEL_KEYS
-from flexarm_ros.core.perturbations import FAULT_MODES as _FAULT_CODES, MAPPINGS as _MAP_CODES
-from flexarm_ros.core.residual import DETECTORS
-from flexarm_ros.core.sensors import PROFILES
 from flexarm_ros.schema.setting import Setting
 
 __all__ = [
@@ -67,8 +65,8 @@ DEFAULT_CHUNK_SIZE = 1 << 20
 NODE_NAMES = ('plant', 'observer', 'controller', 'monitor')
 CLOCK_MODES = ('lockstep', 'realtime')
 
-FAULT_MODES = tuple(_FAULT_CODES)
-MAPPINGS = tuple(_MAP_CODES)
+FAULT_MODES = tuple(names.FAULT_MODES)
+MAPPINGS = tuple(names.MAPPINGS)
 EVENT_TYPES = ('actuator_fault', 'collision')
 #: What ``flexarm-run`` sets the observer's ``republish_after`` to [s].
 REPUBLISH_AFTER = 0.05
@@ -84,14 +82,11 @@ PAPER_REFERENCE = types.MappingProxyType({
 
 #: Sensor and actuator non-idealities of each profile (0 = off), read-only.
 SENSOR_PROFILES = types.MappingProxyType({
-    name: types.MappingProxyType(dict(values)) for name, values in PROFILES.items()})
+    name: types.MappingProxyType(dict(values)) for name, values in names.SENSOR_PROFILES.items()})
 
 #: Named collision points: name -> (link, position as a fraction of the link).
 #: ``O1`` is the elbow (end of link 1), ``O2e`` the deformed forearm tip.
-COLLISION_PRESETS = types.MappingProxyType({
-    'O1': (1, 1.0),
-    'O2e': (2, 1.0),
-})
+COLLISION_PRESETS = types.MappingProxyType(dict(names.COLLISION_PRESETS))
 
 _LOOP = ('plant', 'observer')
 _GAINS = ('controller', 'observer')
