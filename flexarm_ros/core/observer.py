@@ -509,15 +509,24 @@ def _observer_step_ws(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p, ws
     inv = ws[9]
     neg_gram = ws[10]
     e = ws[11][0]
-    lam, dls = _observer_stage(xh, y, u, ref, field, gamma, eta, sigma, kp, kd, p, True, dtau,
-                               rhs, jac, tab, jtj, low, work, v, w, ks[0], inv, neg_gram, e)
-    # the other three stages in a loop: one more copy of the inlined stage code, not three
-    for st in range(1, 4):
-        c = hh if st < 3 else h
-        for i in range(8):
-            xs[i] = xh[i] + c * ks[st - 1, i]
-        _observer_stage(xs, y, u, ref, field, gamma, eta, sigma, kp, kd, p, False, dtau, rhs,
-                        jac, tab, jtj, low, work, v, w, ks[st], inv, neg_gram, e)
+    lam = np.nan
+    dls = False
+    # the four stages in one loop, the first from a copy of xh: one call site, so that the
+    # stage is inlined once (two sites took 8.6 s more to compile, for the same speed)
+    for st in range(4):
+        if st == 0:
+            for i in range(8):
+                xs[i] = xh[i]
+        else:
+            c = hh if st < 3 else h
+            for i in range(8):
+                xs[i] = xh[i] + c * ks[st - 1, i]
+        lst, dst = _observer_stage(xs, y, u, ref, field, gamma, eta, sigma, kp, kd, p, st == 0,
+                                   dtau, rhs, jac, tab, jtj, low, work, v, w, ks[st], inv,
+                                   neg_gram, e)
+        if st == 0:
+            lam = lst
+            dls = dst
     h6 = h / 6.0
     for i in range(8):
         xn[i] = xh[i] + h6 * (ks[0, i] + 2.0 * ks[1, i] + 2.0 * ks[2, i] + ks[3, i])
