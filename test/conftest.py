@@ -55,10 +55,7 @@ def pytest_configure(config):
     fd, path = tempfile.mkstemp(prefix='flexarm-warmup-', suffix='.lock')
     fcntl.flock(fd, fcntl.LOCK_EX)
     # the warm-up inherits the locked file: the lock goes with its end (or its death)
-    # the residual detector's kernels compile where first used: with the group, clean-clone
-    # CI took 294 s of tests and 527 s of CPU, without it 264 s and 449 s (two cores)
-    proc = subprocess.Popen([sys.executable, '-m', 'flexarm_ros.core.warmup',
-                             '--skip', 'residual'],
+    proc = subprocess.Popen([sys.executable, '-m', 'flexarm_ros.core.warmup'],
                             pass_fds=[fd], stdout=subprocess.DEVNULL)
     os.close(fd)
     config.flexarm_warmup = (path, proc)

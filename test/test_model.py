@@ -15,6 +15,7 @@ import pytest
 
 from flexarm_ros.core import model
 from flexarm_ros.core._jit import njit
+from flexarm_ros.core.integrators import INTEGRATORS
 from flexarm_ros.core.params import FlexarmParams, model_params, params_scalar
 from flexarm_ros.core.plant import plant_step
 
@@ -273,20 +274,21 @@ def test_accel_jacobian_finite_differences(x, with_dtau):
 # Energy.
 
 @njit
-def _integrate(x0, u, dt, n, faults, collisions, limit, p):
-    """States (n + 1, 8) of ``n`` plant RK4 steps under the constant command ``u``."""
+def _integrate(x0, u, dt, n, faults, collisions, limit, integrator, p):
+    """States (n + 1, 8) of ``n`` plant steps under the constant command ``u``."""
     out = np.empty((n + 1, 8))
     out[0] = x0
     x = x0.copy()
     for k in range(n):
-        x, _, _ = plant_step(x, u, k * dt, dt, faults, collisions, limit, 0, p)
+        x, _, _ = plant_step(x, u, k * dt, dt, faults, collisions, limit, integrator, p)
         out[k + 1] = x
     return out
 
 
 def integrate(x0, u, dt, n, p):
+    """States (n + 1, 8) of ``n`` plant RK4 steps, the integrator's code passed as the nodes do."""
     return _integrate(np.asarray(x0, dtype=float), np.asarray(u, dtype=float), dt, n,
-                      NO_FAULTS, NO_COLLISIONS, NO_LIMIT, p)
+                      NO_FAULTS, NO_COLLISIONS, NO_LIMIT, INTEGRATORS['rk4'], p)
 
 
 ENERGY_X0 = [

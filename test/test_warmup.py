@@ -21,7 +21,8 @@ KERNELS = {
     'observer': ['observer._observer_record_step'],
     'plant': ['plant._plant_record_step', 'plant._sense_record', 'controller.pd_law',
               'monitor.monitor_update'],
-    'residual': ['residual.residual_step', 'isolation.isolation_update'],
+    'residual': ['residual.residual_step', 'isolation.isolation_update',
+                 'residual.residual_series', 'isolation.isolation_series'],
     'loops': ['simulator.run_loop', 'analysis.analysis_loop', 'observer.observer_step'],
 }
 
@@ -52,7 +53,7 @@ _CHILD = textwrap.dedent("""
 
 
 def test_each_group_leaves_its_kernels_compiled():
-    assert list(warmup.GROUPS) == list(KERNELS)  # the last one runs after the others
+    assert list(warmup.GROUPS) == list(KERNELS)  # in an order that AFTER allows
     proc = subprocess.run([sys.executable, '-c', _CHILD, json.dumps(KERNELS)],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -83,8 +84,8 @@ def test_main_starts_each_group_once_its_dependencies_are_done(monkeypatch, caps
 
         def poll(self):
             self.polls += 1
-            # the observer takes the longest, as it does (three polls against one)
-            if self.polls < (3 if self.name == 'observer' else 1):
+            # the observer and the residual detector take longer, as they do
+            if self.polls < {'observer': 3, 'residual': 5}.get(self.name, 1):
                 return None
             if ('end', self.name) not in events:
                 events.append(('end', self.name))
@@ -103,7 +104,9 @@ def test_main_starts_each_group_once_its_dependencies_are_done(monkeypatch, caps
         assert all(events.index(('end', dep)) < begun for dep in after), (name, events)
     # the residual group starts while the observer still runs, after the plant's
     assert events.index(('start', 'residual')) < events.index(('end', 'observer'))
-    assert set(warmup.AFTER['loops']) == set(warmup.GROUPS) - {'loops'}
+    # the loops wait for the kernels they call, not for the residual detector's
+    assert set(warmup.AFTER['loops']) == {'observer', 'plant'}
+    assert events.index(('start', 'loops')) < events.index(('end', 'residual'))
     assert capsys.readouterr().out.startswith('warmup: done in ')
 
 

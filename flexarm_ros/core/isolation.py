@@ -179,7 +179,9 @@ def _decide(state, t, thresholds, ratio, min_slope, min_fit, p, res):
         thc = np.empty(2)
         thc[0] = state[12] / n
         thc[1] = state[13] / n
-        jac = rigid_point_jacobian(thc, 2, 1.0, p)
+        # link 2 as an int64, not the literal 2: the argument types of the collision model's
+        # call, so that the two share one compiled (and cached) signature
+        jac = rigid_point_jacobian(thc, np.int64(2), 1.0, p)
         det = jac[0, 0] * jac[1, 1] - jac[0, 1] * jac[1, 0]
         if abs(det) > 1e-9:
             # solve J^T F = d

@@ -6,10 +6,10 @@ process that needs one compiles it, which takes tens of seconds for the
 offline loop. ``python -m flexarm_ros.core.warmup`` fills the cache before a
 run, a test session or a container image is used, with the work split over
 processes (:data:`AFTER`): at once the observer's kernels in one and those of
-the plant, the controller and the monitor in another, then the residual
-detector's and the isolation's once the plant's are in the cache, and once all
-are the offline loops
-(:func:`~flexarm_ros.core.simulator.run_loop`,
+the plant, the controller and the monitor in another; once the plant's are in
+the cache, the residual detector's and the isolation's (the monitor node's and
+the offline series'); once the observer's and the plant's are, the offline
+loops (:func:`~flexarm_ros.core.simulator.run_loop`,
 :func:`~flexarm_ros.core.analysis.analysis_loop`), whose callees are then
 loaded instead of compiled. Each group calls the kernels exactly as the
 nodes and :meth:`Simulation.run <flexarm_ros.core.simulator.Simulation.run>`
@@ -47,22 +47,34 @@ def _plant_controller_monitor():
 
 
 def _residual():
-    """Compile the monitor node's residual detector and isolation (``monitor.detector`` both)."""
+    """
+    Compile the residual detector and the isolation (``monitor.detector`` residual or both).
+
+    Those of the monitor node, stepped one sample at a time, and the offline
+    series that :meth:`Simulation.run <flexarm_ros.core.simulator.Simulation.run>`
+    computes after its loop (:func:`~flexarm_ros.core.residual.residual_detection`,
+    called as the simulator calls it, on a few samples).
+    """
     from flexarm_ros.core.isolation import Isolator
     from flexarm_ros.core.params import model_params, params_scalar
-    from flexarm_ros.core.residual import prime, ResidualDetector
+    from flexarm_ros.core.residual import prime, residual_detection, ResidualDetector
+    from flexarm_ros.core.scenario import apply_overrides, load_scenario
     p = params_scalar(model_params())
     detector = ResidualDetector(p, (0.01, 0.01), 0.1, (1e-6, 1e-6, 1e-6), 1e-3, 1e-2, 0.05,
                                 0.5, (0.0, 0.0), (0.01, 0.0))
     prime(detector, Isolator(p, (0.01, 0.01), 0.5), 1e-3)
+    scenario = apply_overrides(load_scenario('nominal'), ['monitor.detector=both'])
+    n = 4
+    residual_detection(np.arange(n) * scenario.dt, np.zeros((n, 3)), np.zeros((n, 2)),
+                       scenario.dt, p, scenario.monitor, scenario.sensors)
 
 
 def _offline_loops():
+    """Compile the simulator's and the analysis' loops (the residual series are ``residual``'s)."""
     from flexarm_ros.core.analysis import AnalysisSettings, observer_health, rerun
     from flexarm_ros.core.scenario import apply_overrides, load_scenario
     from flexarm_ros.core.simulator import Simulation
-    scenario = apply_overrides(load_scenario('nominal'),
-                               ['duration=0.01', 'monitor.detector=both'])
+    scenario = apply_overrides(load_scenario('nominal'), ['duration=0.01'])
     series = Simulation.from_scenario(scenario).run()
     settings = AnalysisSettings.from_scenario(scenario)
     rerun(series['y'], series['u'], series['ref'], scenario.dt, settings)
@@ -78,17 +90,21 @@ GROUPS = {
     'residual': _residual,
     'loops': _offline_loops,
 }
-#: The groups each waits for. The loops call the kernels of all the others, which
-#: they then load from the cache. The residual group compiles a kernel of the
-#: plant's (``rigid_point_jacobian``) for other argument types: numba's cache index
-#: is read, extended and written back without a lock, so two processes saving
-#: signatures of one kernel at once can lose one (the next process needing it
-#: compiles it again). The observer shares kernels with both for the same types only.
+#: The groups each waits for. numba's cache index is read, extended and written
+#: back without a lock, and a new entry's file takes the first number the index
+#: read had free:
+#: two processes saving different signatures of one kernel at once can lose one,
+#: or leave one pointing at the other's code. No two groups that may run at once
+#: compile different signatures of a kernel (``bench/warmup_overlap.py`` lists
+#: the kernels each compiles on an empty cache, and which groups share them); those
+#: that compile the same ones (the model's, in the plant's group and the residual
+#: detector's) wait for each other, so that they are compiled once. The loops
+#: call the observer's and the plant's kernels, which they then load from the cache.
 AFTER = {
     'observer': (),
     'plant': (),
     'residual': ('plant',),
-    'loops': ('observer', 'plant', 'residual'),
+    'loops': ('observer', 'plant'),
 }
 
 
