@@ -104,22 +104,31 @@ def test_signal_at_any_moment_of_startup_exits_0(name, form, sig):
     assert not bad, bad
 
 
-def test_a_signal_inside_an_llvmlite_callback_is_recorded_not_raised(monkeypatch):
+@pytest.mark.parametrize('filename, function', [
+    ('/site-packages/llvmlite/binding/executionengine.py', '_raw_object_cache_notify'),
+    ('/site-packages/llvmlite/binding/executionengine.py', '_raw_object_cache_getbuffer'),
+    ('<frozen importlib._bootstrap>', 'cb'),
+    ('/usr/lib/python3.11/weakref.py', 'remove'),
+    ('/site-packages/somewhere/module.py', '__del__'),
+])
+def test_a_signal_inside_a_callback_python_drops_is_recorded_not_raised(
+        monkeypatch, filename, function):
     """
-    A ctypes callback prints and drops an exception raised in it: the signal waits for ``run``.
+    An exception raised in such a callback is printed and dropped: the signal waits for ``run``.
 
     numba compiles or loads a kernel through llvmlite's object-cache callbacks;
-    a SIGINT that lands in one is recorded (``run`` then skips the spin and
-    ends with status 0), while one anywhere else raises ``Interrupted``.
+    the import system frees a module's lock in a weakref callback (a SIGINT
+    landed there once, in a monitor still loading its kernels). A signal that
+    lands in one is recorded (``run`` then skips the spin and ends with status
+    0), while one anywhere else raises ``Interrupted``.
     """
     from flexarm_ros.nodes import signals
     monkeypatch.setattr(signals, '_state', {'phase': 'starting', 'received': None})
     namespace = {'handler': signals._handler, 'sys': sys}
-    code = compile('def _raw_object_cache_notify():\n'
-                   '    handler(2, sys._getframe())\n',
-                   '/site-packages/llvmlite/binding/executionengine.py', 'exec')
+    code = compile(f'def {function}():\n'
+                   '    handler(2, sys._getframe())\n', filename, 'exec')
     exec(code, namespace)
-    namespace['_raw_object_cache_notify']()
+    namespace[function]()
     assert signals.received() == 2 and signals.phase() == 'starting'
     with pytest.raises(signals.Interrupted):
         signals._handler(15, sys._getframe())

@@ -18,10 +18,11 @@ that depends on the phase of the process:
 * ``starting`` (from :func:`begin`: ``rclpy.init``, the node's constructor
   and its kernel warm-up): raise :class:`Interrupted`, a ``BaseException``
   that is not ``KeyboardInterrupt``; :func:`flexarm_ros.nodes.common.run`
-  catches it, cleans up and returns 0. Inside one of llvmlite's ctypes
-  callbacks (numba compiling or loading a kernel), where ctypes would print
-  the exception and drop it, only record the signal: the constructor goes on,
-  and ``run`` sees the signal before it spins and ends as cleanly;
+  catches it, cleans up and returns 0. Inside a callback whose exception
+  Python would print and drop (one of llvmlite's ctypes callbacks while numba
+  compiles or loads a kernel, the import system's weakref callback that frees
+  a module lock, a ``__del__``), only record the signal: the constructor goes
+  on, and ``run`` sees the signal before it spins and ends as cleanly;
 * ``spinning``: only record the signal; rclpy's own handler (installed by
   ``rclpy.init``, which chains to this one) shuts the context down and wakes
   the executor, so the spin loop ends between callbacks, never inside one;
@@ -53,15 +54,27 @@ class Interrupted(BaseException):
 _state = {'phase': None, 'received': None}
 
 
+#: Functions that Python calls where an exception raised is printed and lost
+#: ("Exception ignored in ..."), as (part of the file name, function name):
 #: llvmlite's ctypes callbacks (numba's object cache, while a kernel compiles or
-#: loads): an exception raised in them is printed and lost.
-_CALLBACKS = frozenset({'_raw_object_cache_notify', '_raw_object_cache_getbuffer'})
+#: loads), the import system's weakref callback that drops a module's import lock
+#: (a SIGINT landed there in a monitor still loading its kernels), and the weakref
+#: callbacks of the standard library's weak containers; and any ``__del__``.
+_CALLBACKS = frozenset({
+    ('llvmlite', '_raw_object_cache_notify'),
+    ('llvmlite', '_raw_object_cache_getbuffer'),
+    ('importlib._bootstrap', 'cb'),
+    ('weakref', 'remove'),
+    ('_weakrefset', '_remove'),
+})
 
 
 def _in_callback(frame):
-    """Whether ``frame`` runs inside one of llvmlite's ctypes callbacks."""
+    """Whether ``frame`` runs in a callback whose exceptions Python drops (:data:`_CALLBACKS`)."""
     while frame is not None:
-        if frame.f_code.co_name in _CALLBACKS and 'llvmlite' in frame.f_code.co_filename:
+        code = frame.f_code
+        if code.co_name == '__del__' or any(
+                name == code.co_name and part in code.co_filename for part, name in _CALLBACKS):
             return True
         frame = frame.f_back
     return False
