@@ -1,9 +1,9 @@
 """
 Pytest configuration shared by the flexarm_ros tests.
 
-Under pytest-xdist (``-n 2 --dist loadfile``) each worker gets
+Under pytest-xdist (``-n 3 --dist loadfile``, as CI runs it) each worker gets
 a DDS domain of its own, next to the session's (:func:`worker_domain`): the
-graphs of two test files running at once then cannot see each other's nodes,
+graphs of test files running at once then cannot see each other's nodes,
 whatever their namespaces. The session starts
 ``python -m flexarm_ros.core.warmup`` once, in the background, before any
 test runs; the first test of each module that calls into the numeric core

@@ -59,7 +59,7 @@ class Graph:
     def __init__(self, ros, scenario, params_path, namespace=None, extra=None):
         self.scenario = scenario
         self.per_node = scenario_parameters(scenario)
-        # the plant waits 30 s for an answer, not 1 s: with both cores busy (pytest -n 2)
+        # the plant waits 30 s for an answer, not 1 s: with both cores busy (pytest -n 2 or 3)
         # a step was seen answered more than 1 s late, and the held command then parts
         # the run from the offline one (step timeouts have tests of their own)
         self.per_node['plant']['step_timeout'] = 30.0

@@ -62,7 +62,7 @@ BEST_EFFORT_LOSS = 0.05
 
 
 #: The lockstep plant of the runs compared with the offline ones waits 30 s for an
-#: answer instead of 1 s: with both cores busy (pytest -n 2 on two), a node process
+#: answer instead of 1 s: with both cores busy (pytest -n 2 or 3 on two), a node process
 #: was seen to answer a step more than 1 s late, and the held command then parts
 #: the run from the offline one (step timeouts have tests of their own).
 PATIENT = {'plant': {'step_timeout': 30.0}}
