@@ -4,7 +4,9 @@ The speed of this machine at this moment: CPU seconds of a fixed pure-Python loo
 
 The machines here are shared and their speed moves (by up to 1.5x within an
 hour here); CI timings taken at different moments compare only beside this
-figure. Prints the best of three runs of ``10**7`` integer additions.
+figure. Prints the CPU seconds of one run of ``10**7`` integer additions at
+module scope (global variables, as the README's CI table took it; inside a
+function the same loop takes about 40 % of that).
 
 Usage::
 
@@ -13,15 +15,8 @@ Usage::
 
 import time
 
-
-def loop_seconds(n=10 ** 7):
-    """Return the CPU seconds of ``n`` additions in a Python loop."""
-    start = time.process_time()
-    total = 0
-    for i in range(n):
-        total += i
-    return time.process_time() - start
-
-
-if __name__ == '__main__':
-    print(f'python loop of 1e7 additions: {min(loop_seconds() for _ in range(3)):.3f} s CPU')
+start = time.process_time()
+total = 0
+for i in range(10 ** 7):
+    total += i
+print(f'python loop of 1e7 additions at module scope: {time.process_time() - start:.3f} s CPU')
