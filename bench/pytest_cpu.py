@@ -4,7 +4,8 @@ A pytest plugin that accounts for the suite's CPU: per test file, and the idle c
 Each test's own CPU and that of the child processes it reaped (node processes,
 ``flexarm-run``, ``flexarm-replay`` and theirs) are measured around the test
 (``resource.getrusage``) in whichever xdist worker runs it; the controller
-samples ``/proc/stat`` once a second and counts the core-seconds left idle.
+reads the machine's idle time (``/proc/stat``) at the start and at the end and
+counts the core-seconds left idle between.
 At the end it prints the files by CPU and the idle core-seconds. Usage::
 
     PYTHONPATH=bench python -m pytest -q -n 3 --dist loadfile -p pytest_cpu test
@@ -18,7 +19,6 @@ import json
 import os
 import resource
 import tempfile
-import threading
 
 _ENV = 'FLEXARM_CPU_ACCOUNT'
 _started = {}
@@ -36,26 +36,13 @@ def _idle_and_total():
     return fields[3] + fields[4], sum(fields[:8])
 
 
-def _sample(config, stop):
-    idle0, total0 = _idle_and_total()
-    while not stop.wait(1.0):
-        pass
-    idle1, total1 = _idle_and_total()
-    cores = os.cpu_count() or 1
-    ticks = os.sysconf('SC_CLK_TCK')
-    config.flexarm_idle = ((idle1 - idle0) / ticks, (total1 - total0) / ticks / cores)
-
-
 def pytest_configure(config):
-    """Give the session one account file; start the idle sampler in the controller."""
+    """Give the session one account file; note the idle time in the controller."""
     if _ENV not in os.environ:
         fd, path = tempfile.mkstemp(prefix='flexarm-cpu-', suffix='.jsonl')
         os.close(fd)
         os.environ[_ENV] = path
-        stop = threading.Event()
-        config.flexarm_sampler = (stop, threading.Thread(target=_sample, args=(config, stop),
-                                                         daemon=True))
-        config.flexarm_sampler[1].start()
+        config.flexarm_idle_start = _idle_and_total()
 
 
 def pytest_runtest_setup(item):
@@ -76,11 +63,12 @@ def pytest_runtest_logfinish(nodeid, location):
 
 def pytest_terminal_summary(terminalreporter, config):
     """Print the files by CPU and the idle core-seconds (in the controller)."""
-    sampler = getattr(config, 'flexarm_sampler', None)
-    if sampler is None:
+    start = getattr(config, 'flexarm_idle_start', None)
+    if start is None:
         return
-    sampler[0].set()
-    sampler[1].join()
+    idle, total_ticks = (end - begin for end, begin in zip(_idle_and_total(), start))
+    ticks = os.sysconf('SC_CLK_TCK')
+    idle, wall = idle / ticks, total_ticks / ticks / (os.cpu_count() or 1)
     files = collections.defaultdict(lambda: [0.0, 0.0])
     with open(os.environ[_ENV], encoding='utf-8') as stream:
         for line in stream:
@@ -92,6 +80,5 @@ def pytest_terminal_summary(terminalreporter, config):
     for name, (own, children) in sorted(files.items(), key=lambda kv: -sum(kv[1]))[:15]:
         write(f'  {own + children:7.1f}  ({own:6.1f} + {children:6.1f})  {name}')
     total = sum(sum(v) for v in files.values())
-    idle, wall = config.flexarm_idle
     write(f'  {total:7.1f}  all tests; idle {idle:.1f} core-seconds in {wall:.1f} s')
     os.unlink(os.environ[_ENV])

@@ -114,8 +114,8 @@ def test_core_imports_without_rclpy():
 
 
 #: The modules of the processes that run no kernel (the recorder, the injector,
-#: flexarm-replay) and the layers they build on: none may load numba, which costs
-#: every such process a few tenths of a second at its start.
+#: flexarm-replay) and the layers they build on: none may load numba, which cost
+#: every such process about a second of CPU at its start.
 NUMBA_FREE = ['flexarm_ros.core.names', 'flexarm_ros.core.scenario', 'flexarm_ros.schema',
               'flexarm_ros.contract.codec', 'flexarm_ros.contract.diagnostics',
               'flexarm_ros.contract.topics', 'flexarm_ros.bag', 'flexarm_ros.replay',

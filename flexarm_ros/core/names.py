@@ -6,8 +6,8 @@ mode, a collision's mapping, the reference's kind) and report the isolation's
 decision as a row of floats. The tables that map one to the other are
 declared here, once, in a module that does not import numba: the schema, the
 graph contract and the processes that run no kernel (the recorder, the
-injector, the markers node, ``flexarm-replay``) import them without loading
-the compiler, which costs a few tenths of a second per process. The kernel
+injector, ``flexarm-replay``) import them without loading the compiler, which
+cost each such process 1.0-1.3 s of CPU at its start here. The kernel
 modules import and re-export them (``flexarm_ros.core.observer.FIELDS`` is
 this module's ``FIELDS``).
 """
