@@ -426,7 +426,9 @@ def test_residual_mode_publishes_the_residual_detector_only(ros, ns, cleanup):
     assert np.array_equal(mon.residual.state, state, equal_nan=True)
     for k in range(51, 60):
         send(k)
-    wait_for(lambda: mon.residual_samples >= 59 and rec.count('d') >= 59, 10.0,
+    # both topics: the flag of the last sample can reach the recorder after its d_hat
+    wait_for(lambda: (mon.residual_samples >= 59 and rec.count('d') >= 59
+                      and rec.count('rflag') >= 59), 10.0,
              'the detector to go on after the bad command')
     assert rec.count('rflag') == rec.count('d') and mon.samples >= 59
     assert rec.count('eps') == 0 and rec.count('flag') == 0  # the paper's outputs: none
