@@ -30,6 +30,8 @@ import types
 
 import numpy as np
 import pytest
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
 from ros_helpers import isolate_dds, wait_for
 import yaml
 
@@ -388,34 +390,60 @@ def _flag_changes(collector, start=0):
     return [f for i, f in enumerate(flags) if i == 0 or f != flags[i - 1]]
 
 
+def _set_plant(run, **values):
+    """Set the plant's parameters live, through the collector's node; assert they were taken."""
+    client = AsyncParameterClient(run.collector, f"{run.namespace.rstrip('/')}/plant")
+    wait_for(lambda: run.check() and client.services_are_ready(), 30.0,
+             "the plant's parameter services")
+    future = client.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+    wait_for(lambda: run.check() and future.done(), 30.0, 'the plant to set parameters')
+    assert all(r.successful for r in future.result().results), future.result()
+
+
 @pytest.mark.slow
 def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_property):
     """SIGKILL the controller, then the observer; restart each; the loop closes again."""
     # the flag reaches 2 at 0.96 s with a 0.5 s dwell; offline, an observer restarted
-    # from initial_estimate at 1.4-1.7 s has converged again by 3.2 s (a monitor that is
-    # not reset would go 2 -> 3 -> 2)
+    # from initial_estimate at 1.42-1.90 s has converged again by 3.2 s (a monitor that
+    # is not reset would go 2 -> 3 -> 2), one restarted at 1.94 s or later re-arms and
+    # then flags a false anomaly at 4.27 s. Each kill is made at a fixed sim time: the
+    # plant's ``duration`` holds it there (``run complete``), a larger one resumes it, so
+    # the restart's sim time does not depend on how far the collector lags the plant
+    # (0.5 s of sim time seen under load). The plant steps on without the dead node.
     sc = _scenario('actuator_fault', ['duration=5', 'events=[]', 'monitor.dwell=0.5'])
     opts = RunOptions(mode='processes', namespace='kill',
-                      node_params={'plant': {'step_timeout': 0.1}})
+                      node_params={'plant': {'step_timeout': 0.1, 'duration': 1.0}})
     with GraphRun(sc, opts) as run:
         col = run.collector
-        wait_for(lambda: run.check() and 2 in col.flags, 120.0, 'flag 2 (converged)')
-        for victim, at in (('controller', 0.0), ('observer', 1.4)):
-            wait_for(lambda: run.check() and col.last_k['x'] * sc.dt >= at, 120.0,
-                     f'sim time {at} s')
+        dead = {}
+        for n, (victim, at, until) in enumerate((('controller', 1.0, 1.4),
+                                                 ('observer', 1.4, sc.duration))):
+            wait_for(lambda: run.check() and col.completions > n, 120.0,
+                     f'the plant held at {at} s')
+            assert int(col.plant_status['k']) == round(at / sc.dt), col.plant_status
+            if n == 0:
+                assert 2 in col.flags, col.flags  # converged before the first kill
             run.kill(victim)
-            clock0, timeouts0 = col.clock_ns, col.step_timeout_reports
+            clock0, timeouts0 = col.clock_ns, col.step_timeouts
+            reports0 = col.step_timeout_reports
+            _set_plant(run, duration=until)
             # the plant keeps stepping (with the held command) and counting timeouts
-            wait_for(lambda: run.check() and col.step_timeout_reports >= timeouts0 + 5,
+            wait_for(lambda: run.check() and col.step_timeout_reports >= reports0 + 5,
                      30.0, f'step timeouts with the {victim} dead')
             assert col.clock_ns > clock0 and run.processes['plant'].running
             flags_before = len(col.flags)
             run.restart(victim)
-            # the loop closes again: commands for new samples
-            k0 = col.last_k['u']
-            wait_for(lambda: run.check() and col.last_k['u'] > k0 + 100, 120.0,
-                     f'commands after the {victim} restart')
-        assert run.wait() == 'ok', run.error
+            # the loop closes again: the plant reaches its next hold answered on time for
+            # all but the samples the dead node missed (its own count, in its status)
+            wait_for(lambda: run.check() and col.completions > n + 1, 120.0,
+                     f'the plant to reach {until} s after the {victim} restart')
+            dead[victim] = col.step_timeouts - timeouts0
+            assert 5 <= dead[victim] < round((until - at) / sc.dt) - 100, (victim, dead)
+        record_property('samples_without_answer', dead)
+        # the restarted observer's first estimate answers sample 1400 + dead samples
+        assert 1.4 + dead['observer'] * sc.dt < 1.9, dead
+        # the plant completed three times (held twice): the run ends with its last sample
+        assert run.wait(lambda: col.completions >= 3 and run.finished()) == 'ok', run.error
         # the restarted observer starts from initial_estimate: the monitor sees a new
         # estimated_encoders publisher, resets to flag 1 and re-arms
         changes = _flag_changes(col, flags_before)
@@ -429,13 +457,15 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
         assert 1 in changes, changes
         first = changes.index(1)  # the answers filed before the reset keep the old flag
         assert changes[:first] in ([], [2]) and changes[first:] == [1, 2], changes
+        # (the monitor resets when it has both the new writer and its estimates: a
+        # monitor starved of CPU (niced) was seen to do so at 2.92 s)
         restarted = [f for ns, f in col.monitor_flags if ns * 1e-9 > 1.4]
         assert 1 in restarted and restarted[-1] == 2, stamped
         assert col.monitor_status['resets'] == '1', col.monitor_status
         assert col.step_timeouts >= 10
-        # and the estimate is back near the state (how long it had depends on the sim
-        # time at which the restarted observer came up: 0.051 rad seen under load; the
-        # monitor's epsilon < 0.05 rad^2 above is the paper's own convergence test)
+        # and the estimate is back near the state (how near depends on the sim time at
+        # which the restarted observer came up: offline 0.025 rad at 1.42 s, 0.07 rad
+        # at 1.76 s; the monitor's epsilon < 0.05 rad^2 above is the paper's own test)
         x, xhat = col.data['x'], col.data['xhat']
         err = np.abs(x[-1, :2] - xhat[-1, :2])
         assert np.all(err < 0.1), err
