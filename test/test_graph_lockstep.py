@@ -6,6 +6,11 @@ monitor flag must equal the series of ``Simulation.from_scenario(sc).run()``
 (states to 1e-9). The scenario is derived from ``actuator_fault``, shortened,
 with the fault moved inside the run and a shorter dwell so that the flag
 switches 1 -> 2 -> 3 within it.
+
+The nodes spin on the executor ``flexarm-run`` gives an in-process graph and
+every node process by default, the events executor (the node tests' harness
+uses rclpy's SingleThreadedExecutor); on it a 2 s run takes 1.7 s here,
+against 21 s on the SingleThreadedExecutor.
 """
 
 import math
@@ -14,7 +19,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from ros_helpers import Recorder, wait_for
+from ros_helpers import Recorder, RosHarness, wait_for
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64, UInt8
 import yaml
@@ -29,6 +34,7 @@ from flexarm_ros.nodes.common import (
     COMMAND_QOS, DIAGNOSTICS_QOS, NODE_NAMES, ns_from_stamp, parse_events, scenario_parameters,
     SENSOR_QOS, stamp_from_ns, stamp_ns, time_from_stamp, write_params_file)
 from flexarm_ros.nodes.controller import ControllerNode
+from flexarm_ros.nodes.executors import DEFAULT_NODE_EXECUTOR, NODE_EXECUTORS
 from flexarm_ros.nodes.monitor import MonitorNode
 from flexarm_ros.nodes.observer import ObserverNode
 from flexarm_ros.nodes.plant import PlantNode
@@ -47,6 +53,14 @@ EFFORT_KEYS = ('u', 'd')
 
 def offline(scenario):
     return Simulation.from_scenario(scenario).run()
+
+
+@pytest.fixture(scope='module')
+def ros():
+    """Give the module a ROS context on the nodes' default executor (module docstring)."""
+    harness = RosHarness(NODE_EXECUTORS[DEFAULT_NODE_EXECUTOR])
+    yield harness
+    harness.shutdown()
 
 
 def _scenario(*extra):

@@ -403,13 +403,14 @@ def _set_plant(run, **values):
 @pytest.mark.slow
 def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_property):
     """SIGKILL the controller, then the observer; restart each; the loop closes again."""
-    # the flag reaches 2 at 0.96 s with a 0.5 s dwell; offline, an observer restarted
-    # from initial_estimate at 1.42-1.90 s has converged again by 3.2 s (a monitor that
-    # is not reset would go 2 -> 3 -> 2), one restarted at 1.94 s or later re-arms and
-    # then flags a false anomaly at 4.27 s. Each kill is made at a fixed sim time: the
-    # plant's ``duration`` holds it there (``run complete``), a larger one resumes it, so
-    # the restart's sim time does not depend on how far the collector lags the plant
-    # (0.5 s of sim time seen under load). The plant steps on without the dead node.
+    # the flag reaches 2 at 0.96 s with a 0.5 s dwell; offline (bench/observer_restart.py),
+    # an observer restarted from initial_estimate at 1.42-1.86 s has converged again by
+    # 2.8-3.3 s (a monitor that is not reset would go 2 -> 3 -> 2), one restarted at 1.90 s
+    # or later re-arms, then flags a false anomaly at 4.3 s. Each kill is made at a fixed
+    # sim time: the plant's ``duration`` holds it there (``run complete``), a larger one
+    # resumes it, so the restart's sim time does not depend on how far the collector
+    # lags the plant (0.5 s of sim time seen under load, the two CI failures: restarts at
+    # about 1.98 s). The plant steps on without the dead node.
     sc = _scenario('actuator_fault', ['duration=5', 'events=[]', 'monitor.dwell=0.5'])
     opts = RunOptions(mode='processes', namespace='kill',
                       node_params={'plant': {'step_timeout': 0.1, 'duration': 1.0}})
@@ -441,7 +442,7 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
             assert 5 <= dead[victim] < round((until - at) / sc.dt) - 100, (victim, dead)
         record_property('samples_without_answer', dead)
         # the restarted observer's first estimate answers sample 1400 + dead samples
-        assert 1.4 + dead['observer'] * sc.dt < 1.9, dead
+        assert 1.4 + dead['observer'] * sc.dt < 1.8, dead
         # the plant completed three times (held twice): the run ends with its last sample
         assert run.wait(lambda: col.completions >= 3 and run.finished()) == 'ok', run.error
         # the restarted observer starts from initial_estimate: the monitor sees a new
@@ -464,8 +465,8 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
         assert col.monitor_status['resets'] == '1', col.monitor_status
         assert col.step_timeouts >= 10
         # and the estimate is back near the state (how near depends on the sim time at
-        # which the restarted observer came up: offline 0.025 rad at 1.42 s, 0.07 rad
-        # at 1.76 s; the monitor's epsilon < 0.05 rad^2 above is the paper's own test)
+        # which the restarted observer came up: offline 0.025 rad at 1.42 s, 0.074 rad
+        # at 1.78 s; the monitor's epsilon < 0.05 rad^2 above is the paper's own test)
         x, xhat = col.data['x'], col.data['xhat']
         err = np.abs(x[-1, :2] - xhat[-1, :2])
         assert np.all(err < 0.1), err
