@@ -9,8 +9,8 @@ switches 1 -> 2 -> 3 within it.
 
 The nodes spin on the executor ``flexarm-run`` gives an in-process graph and
 every node process by default, the events executor (the node tests' harness
-uses rclpy's SingleThreadedExecutor); on it a 2 s run takes 1.7 s here,
-against 21 s on the SingleThreadedExecutor.
+uses rclpy's SingleThreadedExecutor), each test on a context of its own: a
+2 s run takes 1.8 s here, against 21 s on the SingleThreadedExecutor.
 """
 
 import math
@@ -55,12 +55,25 @@ def offline(scenario):
     return Simulation.from_scenario(scenario).run()
 
 
-@pytest.fixture(scope='module')
+@pytest.fixture
 def ros():
-    """Give the module a ROS context on the nodes' default executor (module docstring)."""
+    """
+    Give each test a ROS context of its own on the nodes' default executor.
+
+    Its nodes go with it, as a node process ends (executor, nodes, then the
+    context): the events executor was seen to crash (SIGSEGV in its spin
+    thread, rclpy issue 1644) when nodes were removed from it while it spun.
+    """
     harness = RosHarness(NODE_EXECUTORS[DEFAULT_NODE_EXECUTOR])
     yield harness
-    harness.shutdown()
+    harness.shutdown(destroy_first=True)
+
+
+@pytest.fixture
+def cleanup(ros):
+    """Raise what the test's callbacks raised (its nodes go with its context)."""
+    yield
+    ros.check()
 
 
 def _scenario(*extra):
