@@ -46,7 +46,7 @@ extras_require = {
     'ros': ROS_WHEELS,
     'test': [
         'pytest>=7',
-        # the suite on two worker processes (pytest -n 2 --dist loadfile)
+        # the suite on three worker processes (pytest -n 3 --dist loadfile)
         'pytest-xdist>=3',
         # the plugin set of ament_flake8 (Jazzy)
         'flake8>=6',

@@ -1,7 +1,7 @@
 """
 Pytest configuration shared by the flexarm_ros tests.
 
-Under pytest-xdist (``-n 2 --dist loadfile``, as CI runs it) each worker gets
+Under pytest-xdist (``-n 3 --dist loadfile``, as CI runs it) each worker gets
 a DDS domain of its own, next to the session's (:func:`worker_domain`): the
 graphs of test files running at once then cannot see each other's nodes,
 whatever their namespaces. The session starts

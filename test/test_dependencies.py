@@ -68,7 +68,7 @@ BUILD = {'setuptools'}
 #: Declared without an import: run as commands by the tests, or loaded by rclpy.
 NOT_IMPORTED = {
     'ros-jazzy-rmw-fastrtps-cpp': 'the RMW implementation rclpy loads',
-    'pytest-xdist': 'a pytest plugin: the suite on two workers (-n 2)',
+    'pytest-xdist': 'a pytest plugin: the suite on three workers (-n 3)',
     'python3-pytest-xdist': 'the rosdep key of pytest-xdist',
     'flake8': 'test_flake8.py runs python -m flake8',
     'flake8-builtins': 'a flake8 plugin (the ament_flake8 set)',
