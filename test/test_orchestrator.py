@@ -422,8 +422,8 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
             wait_for(lambda: run.check() and col.completions > n, 120.0,
                      f'the plant held at {at} s')
             assert int(col.plant_status['k']) == round(at / sc.dt), col.plant_status
-            if n == 0:
-                assert 2 in col.flags, col.flags  # converged before the first kill
+            if n == 0:  # converged before the first kill (the niced monitor may lag)
+                wait_for(lambda: run.check() and 2 in col.flags, 60.0, 'flag 2 (converged)')
             run.kill(victim)
             clock0, timeouts0 = col.clock_ns, col.step_timeouts
             reports0 = col.step_timeout_reports
