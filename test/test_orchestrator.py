@@ -552,9 +552,13 @@ def _gone(pid):
 
 @pytest.mark.slow
 def test_cli_dead_node_exits_nonzero_naming_it():
-    cli = _Cli('actuator_fault', '-p', 'duration=30', '--namespace', 'die', '--no-record')
+    cli = _Cli('actuator_fault', '-p', 'duration=30', '-p', 'monitor.dwell=0.5',
+               '--namespace', 'die', '--no-record')
     try:
-        wait_for(lambda: cli.seen('stepping started'), 90.0, 'the plant to start')
+        # samples went round the loop (the monitor converged at 0.96 s of sim time): a
+        # kill at the plant's start could come before the collector had any sample, and
+        # a run without samples has no summary (seen once under load)
+        wait_for(lambda: cli.seen('flag 1 -> 2'), 90.0, 'the monitor to converge')
         pids = cli.pids()
         os.kill(pids['monitor'], signal.SIGKILL)
         code, out, err = cli.finish()
@@ -590,13 +594,13 @@ def test_cli_a_dead_recorder_is_reported_the_run_goes_on(tmp_path):
 @pytest.mark.slow
 def test_cli_ctrl_c_shuts_the_graph_down(tmp_path):
     bag_path = tmp_path / 'interrupted.mcap'
-    cli = _Cli('actuator_fault', '-p', 'duration=30', '--namespace', 'intr', '--record',
-               str(bag_path))
+    cli = _Cli('actuator_fault', '-p', 'duration=30', '-p', 'monitor.dwell=0.5',
+               '--namespace', 'intr', '--record', str(bag_path))
     try:
-        wait_for(lambda: cli.seen('stepping started'), 90.0, 'the plant to start')
-        # the plant logs the start before it publishes sample 0: a SIGINT at once could
+        # samples went round the loop (the monitor converged at 0.96 s of sim time): the
+        # plant logs its start before it publishes sample 0, and a SIGINT at once could
         # stop the recorder before the first /clock reached it (seen once under load)
-        time.sleep(1.0)
+        wait_for(lambda: cli.seen('flag 1 -> 2'), 90.0, 'the monitor to converge')
         pids = cli.pids()
         t0 = time.monotonic()
         cli.proc.send_signal(signal.SIGINT)
@@ -610,8 +614,7 @@ def test_cli_ctrl_c_shuts_the_graph_down(tmp_path):
     assert set(pids) >= {'plant', 'observer', 'controller', 'monitor', 'recorder'}
     wait_for(lambda: all(_gone(pid) for pid in pids.values()), 10.0, 'the nodes to exit')
     # the recorder was stopped with the graph: a complete file (it opens without
-    # allow_truncated), named in the summary. How many steps were taken before
-    # the SIGINT depends on the machine's load: 1 s after the start, some are in.
+    # allow_truncated), named in the summary.
     with open_bag(bag_path) as bag:
         assert '/intr/sim/state' in bag.topics
         assert bag.topics['/clock'].message_count > 0
