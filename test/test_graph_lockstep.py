@@ -10,7 +10,8 @@ switches 1 -> 2 -> 3 within it.
 The nodes spin on the executor ``flexarm-run`` gives an in-process graph and
 every node process by default, the events executor (the node tests' harness
 uses rclpy's SingleThreadedExecutor), each test on a context of its own: a
-2 s run takes 1.8 s here, against 21 s on the SingleThreadedExecutor.
+2 s run takes 1.9 s here, against 5.8 s on the SingleThreadedExecutor (21 s
+with three pytest workers busy).
 """
 
 import math
