@@ -137,26 +137,20 @@ class RosHarness:
         wait_for(client.services_are_ready, 10.0, f'the parameter services of {name}')
         return client
 
-    def shutdown(self, destroy_first=False):
+    def shutdown(self):
         """
         Stop the spin thread and the executor, destroy the nodes, shut the context down.
 
-        With ``destroy_first`` the nodes are destroyed before the context is shut
-        down (the order of a node process, :func:`flexarm_ros.nodes.executors.run`).
+        In the order a node process ends (:func:`flexarm_ros.nodes.executors.run`).
         """
         self._stopping = True
         self._thread.join(timeout=5.0)
         self.executor.shutdown(timeout_sec=5.0)
-        if destroy_first:
-            self._destroy_nodes()
-        rclpy.try_shutdown(context=self.context)
-        self._thread.join(timeout=5.0)
-        self._destroy_nodes()
-
-    def _destroy_nodes(self):
         for node in list(self.nodes):
             node.destroy_node()
         self.nodes.clear()
+        rclpy.try_shutdown(context=self.context)
+        self._thread.join(timeout=5.0)
 
 
 class Recorder(Node):

@@ -67,7 +67,7 @@ def ros():
     """
     harness = RosHarness(NODE_EXECUTORS[DEFAULT_NODE_EXECUTOR])
     yield harness
-    harness.shutdown(destroy_first=True)
+    harness.shutdown()
 
 
 @pytest.fixture

@@ -426,10 +426,9 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
                 wait_for(lambda: run.check() and 2 in col.flags, 60.0, 'flag 2 (converged)')
             run.kill(victim)
             clock0, timeouts0 = col.clock_ns, col.step_timeouts
-            reports0 = col.step_timeout_reports
             _set_plant(run, duration=until)
             # the plant keeps stepping (with the held command) and counting timeouts
-            wait_for(lambda: run.check() and col.step_timeout_reports >= reports0 + 5,
+            wait_for(lambda: run.check() and col.step_timeouts >= timeouts0 + 5,
                      30.0, f'step timeouts with the {victim} dead')
             assert col.clock_ns > clock0 and run.processes['plant'].running
             flags_before = len(col.flags)
