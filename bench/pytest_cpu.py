@@ -6,7 +6,8 @@ Each test's own CPU and that of the child processes it reaped (node processes,
 (``resource.getrusage``) in whichever xdist worker runs it; the controller
 reads the machine's idle time (``/proc/stat``) at the start and at the end and
 counts the core-seconds left idle between.
-At the end it prints the files by CPU and the idle core-seconds. Usage::
+At the end it prints the files and the 25 costliest tests by CPU, and the
+idle core-seconds. Usage::
 
     PYTHONPATH=bench python -m pytest -q -n 3 --dist loadfile -p pytest_cpu test
 
@@ -70,15 +71,20 @@ def pytest_terminal_summary(terminalreporter, config):
     ticks = os.sysconf('SC_CLK_TCK')
     idle, wall = idle / ticks, total_ticks / ticks / (os.cpu_count() or 1)
     files = collections.defaultdict(lambda: [0.0, 0.0])
+    tests = {}
     with open(os.environ[_ENV], encoding='utf-8') as stream:
         for line in stream:
             row = json.loads(line)
             files[row['id'].split('::')[0]][0] += row['own']
             files[row['id'].split('::')[0]][1] += row['children']
+            tests[row['id']] = row['own'] + row['children']
     write = terminalreporter.write_line
     write('CPU by test file (own + children) [s]:')
     for name, (own, children) in sorted(files.items(), key=lambda kv: -sum(kv[1]))[:15]:
         write(f'  {own + children:7.1f}  ({own:6.1f} + {children:6.1f})  {name}')
+    write('CPU by test (own + children) [s]:')
+    for name, cpu in sorted(tests.items(), key=lambda kv: -kv[1])[:25]:
+        write(f'  {cpu:7.1f}  {name}')
     total = sum(sum(v) for v in files.values())
     write(f'  {total:7.1f}  all tests; idle {idle:.1f} core-seconds in {wall:.1f} s')
     os.unlink(os.environ[_ENV])
