@@ -11,6 +11,7 @@ to 1e8), Gram matrices scaled like the observer's J^T J (entries up to 1e8),
 the observer's own J^T J at random states, indefinite and exactly singular cases.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -74,8 +75,19 @@ def symmetric_matrices():
     return mats
 
 
-SPD = spd_matrices()
-SYM = symmetric_matrices()
+# The matrices are made when a test asks (not at import: every xdist worker collects this
+# module, and phi_jacobian would compile in each before the session's warm-up is done);
+# their names are here for the parametrizations (test_matrix_names checks them).
+SPD_NAMES = sorted(['gram_normal', 'spd_cond1e8', 'jtj_1e8', 'jtj_rows', 'observer_jtj0',
+                    'observer_jtj1', 'observer_jtj2', 'diag'])
+SYM_NAMES = sorted(SPD_NAMES + ['indefinite', 'negative_definite', 'repeated_min',
+                                'tridiagonal', 'zero', 'rank1_1e8'])
+SPD = functools.cache(spd_matrices)
+SYM = functools.cache(symmetric_matrices)
+
+
+def test_matrix_names():
+    assert sorted(SPD()) == SPD_NAMES and sorted(SYM()) == SYM_NAMES
 
 
 def rhs(seed=21):
@@ -91,9 +103,9 @@ def shifts_for(a):
     return [0.0, -1e-2, -1.0, -1e3, 0.5 * lam]
 
 
-@pytest.mark.parametrize('name', sorted(SPD))
+@pytest.mark.parametrize('name', SPD_NAMES)
 def test_cholesky_solve_with_shifts(name):
-    a = SPD[name]
+    a = SPD()[name]
     b = rhs()
     a0 = a.copy()
     for shift in shifts_for(a):
@@ -109,9 +121,9 @@ def test_cholesky_solve_with_shifts(name):
         assert res < 100 * N * EPS, (shift, res)
 
 
-@pytest.mark.parametrize('name', sorted(SYM))
+@pytest.mark.parametrize('name', SYM_NAMES)
 def test_is_positive_definite_matches_eigenvalues(name):
-    a = SYM[name]
+    a = SYM()[name]
     eig = np.linalg.eigvalsh(a)
     lam, big = eig[0], max(np.max(np.abs(eig)), 1e-300)
     # stay clear of lambda_min by more than the rounding level of the data
@@ -124,7 +136,7 @@ def test_is_positive_definite_matches_eigenvalues(name):
 
 @pytest.mark.parametrize('name', ['indefinite', 'negative_definite', 'repeated_min', 'zero'])
 def test_cholesky_solve_not_positive_definite(name):
-    a = SYM[name]
+    a = SYM()[name]
     b = rhs()
     x, ok = linalg.cholesky_solve(a, b, 0.0)
     assert not ok
@@ -166,9 +178,9 @@ def min_eig(a):
     return linalg._min_eig_sym8_inplace(np.array(a, dtype=float), np.empty((4, N)))
 
 
-@pytest.mark.parametrize('name', sorted(SYM))
+@pytest.mark.parametrize('name', SYM_NAMES)
 def test_min_eig(name):
-    a = SYM[name]
+    a = SYM()[name]
     eig = np.linalg.eigvalsh(a)
     lam = min_eig(a)
     big = np.max(np.abs(eig))

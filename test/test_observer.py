@@ -8,6 +8,7 @@ and the observer field (15) are re-implemented with numpy; the observer step
 is compared with the plant's RK4 step when the innovation vanishes.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -140,8 +141,14 @@ X_A = np.array([math.pi / 2, math.pi / 2, 0.1, 0.1, 0.1, 0.1, 0.01, 0.01])
 STATES = np.vstack([X_A, X_ILL, random_states(6, seed=2)])
 STATE_IDS = ['xA', 'xill'] + [f's{i}' for i in range(6)]
 U_HELD = np.array([0.7, -0.4])
-# States where lambda_min(J^T J) (open loop, U_HELD) is well above the rounding level.
-WELL = [x for x in random_states(60, seed=4) if lambda_np(x, 0, U_HELD)[0] > 5e-5][:3]
+
+
+@functools.cache
+def well_states():
+    """States where lambda_min(J^T J) (open loop, U_HELD) is well above the rounding level."""
+    # found when a test asks (not at import: every xdist worker collects this module, and
+    # phi_jacobian would compile in each before the session's warm-up is done)
+    return [x for x in random_states(60, seed=4) if lambda_np(x, 0, U_HELD)[0] > 5e-5][:3]
 
 
 # ----------------------------------------------------------------------------
@@ -290,9 +297,10 @@ def test_observer_step_dls_flag_follows_reported_lambda(x, field):
         assert bool(dls) == (not lam > eta), (eta, lam, dls)
 
 
-@pytest.mark.parametrize('x', WELL, ids=[f'w{i}' for i in range(len(WELL))])
-def test_observer_step_dls_flag_matches_numpy_when_clear(x):
-    assert len(WELL) == 3
+@pytest.mark.parametrize('i', range(3), ids=[f'w{i}' for i in range(3)])
+def test_observer_step_dls_flag_matches_numpy_when_clear(i):
+    assert len(well_states()) == 3
+    x = well_states()[i]
     lam = lambda_np(x, 0, U_HELD)[0]
     y = note_outputs(x) + INNOVATION
     for eta, expected in ((lam / 10.0, False), (lam * 10.0, True), (1e-3, lam <= 1e-3)):

@@ -257,7 +257,8 @@ def isolation_series(t, flag, stat, d, u, y, window, thresholds, ratio, min_slop
             rows.append(state[1 + _SUMS:].copy())
     out = np.empty((len(rows), _N_RES))
     for i in range(len(rows)):
-        out[i] = rows[i]
+        for j in range(_N_RES):  # not out[i] = rows[i]: see bench/bench_compile.py
+            out[i, j] = rows[i][j]
     return out
 
 

@@ -338,8 +338,9 @@ def plant_rhs(x, tau, p):
     qd = x[4:]
     qdd = accel(q, qd, tau, p)
     out = np.empty(8)
-    out[:4] = qd
-    out[4:] = qdd
+    for i in range(4):  # element by element: a slice assignment compiles numba's shape-error
+        out[i] = qd[i]  # formatting (8 s, bench/bench_compile.py)
+        out[4 + i] = qdd[i]
     return out
 
 

@@ -124,6 +124,52 @@ def _force(z, u, p):
 
 
 @njit
+def _matmul_into(a, b, out, transpose_b=False):
+    """
+    Write ``a @ b`` (``a @ b.T`` if ``transpose_b``) into ``out``, a third array.
+
+    Plain loops: the matrices are at most 10 x 10, and numba's ``@`` (BLAS)
+    and ``np.linalg.inv`` (LAPACK) took 17 of the residual kernels' 37 s of
+    compilation for no speed (``bench/bench_compile.py``).
+    """
+    n, m = a.shape
+    cols = b.shape[0] if transpose_b else b.shape[1]
+    for i in range(n):
+        for j in range(cols):
+            acc = 0.0
+            for k in range(m):
+                acc += a[i, k] * (b[j, k] if transpose_b else b[k, j])
+            out[i, j] = acc
+
+
+@njit
+def _gain_into(ph, s, gain):
+    """
+    Write the Kalman gain ``ph @ inv(s)`` into ``gain`` (``ph``'s shape).
+
+    Through the Cholesky factor ``L`` of the innovation covariance ``s``
+    (3, 3, symmetric positive definite): each row of the gain solves
+    ``L L^T g = ph_i``. An ``s`` that is not positive definite gives NaN,
+    and the step is then refused (:func:`residual_step`).
+    """
+    l00 = math.sqrt(s[0, 0])
+    l10 = s[1, 0] / l00
+    l20 = s[2, 0] / l00
+    l11 = math.sqrt(s[1, 1] - l10 * l10)
+    l21 = (s[2, 1] - l20 * l10) / l11
+    l22 = math.sqrt(s[2, 2] - l20 * l20 - l21 * l21)
+    for i in range(ph.shape[0]):
+        w0 = ph[i, 0] / l00
+        w1 = (ph[i, 1] - l10 * w0) / l11
+        w2 = (ph[i, 2] - l20 * w0 - l21 * w1) / l22
+        g2 = w2 / l22
+        g1 = (w1 - l21 * g2) / l11
+        gain[i, 0] = (w0 - l10 * g1 - l20 * g2) / l00
+        gain[i, 1] = g1
+        gain[i, 2] = g2
+
+
+@njit
 def _symmetrize_into(pn, pm):
     """Write the symmetric part of ``pn`` into ``pm``."""
     for i in range(N_AUG):
@@ -145,11 +191,14 @@ def _torque_level(z, u, p):
     """
     q = z[:4]
     qdd = accel(q, z[4:8], _force(z, u, p), p)
-    inertial = mass_matrix(q, p) @ qdd
+    b = mass_matrix(q, p)
     cor = coriolis(q, z[4:8], p)
     out = np.empty(2)
     for i in range(2):
-        out[i] = max(abs(u[i]), abs(inertial[i]) + abs(cor[i]))
+        inertial = 0.0
+        for k in range(4):
+            inertial += b[i, k] * qdd[k]
+        out[i] = max(abs(u[i]), abs(inertial) + abs(cor[i]))
     return out
 
 
@@ -195,7 +244,11 @@ def _jacobian(z, u, p):
 def _predict(z, pm, u, dt, q_vel, q_dist, p):
     """Propagate the mean ``z`` (RK4, ``d`` held) and the covariance ``pm`` in place."""
     a = _jacobian(z, u, p)
-    f = np.eye(N_AUG) + a * dt + (a @ a) * (0.5 * dt * dt)
+    f = np.empty((N_AUG, N_AUG))
+    _matmul_into(a, a, f)
+    for i in range(N_AUG):
+        for j in range(N_AUG):
+            f[i, j] = (1.0 if i == j else 0.0) + a[i, j] * dt + f[i, j] * (0.5 * dt * dt)
     k1 = np.empty(8)
     k2 = np.empty(8)
     k3 = np.empty(8)
@@ -213,7 +266,10 @@ def _predict(z, pm, u, dt, q_vel, q_dist, p):
     _field(zs, u, p, k4)
     for i in range(8):
         z[i] += dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    pn = f @ pm @ f.T
+    fp = np.empty((N_AUG, N_AUG))
+    _matmul_into(f, pm, fp)
+    pn = np.empty((N_AUG, N_AUG))
+    _matmul_into(fp, f, pn, True)
     for i in range(4, 8):
         pn[i, i] += q_vel * dt
     pn[8, 8] += q_dist * dt
@@ -224,19 +280,32 @@ def _predict(z, pm, u, dt, q_vel, q_dist, p):
 @njit
 def _update(z, pm, y, r_var, p):
     """Correct ``z`` and ``pm`` in place with the sample ``y`` (3,)."""
+    c = output_matrix(p)
     h = np.zeros((3, N_AUG))
-    h[:, :4] = output_matrix(p)
+    for i in range(3):
+        for j in range(4):
+            h[i, j] = c[i, j]
     yh = np.empty(3)
     _outputs_into(z, p, yh)
-    ph = pm @ h.T
-    s = h @ ph
+    ph = np.empty((N_AUG, 3))
+    _matmul_into(pm, h, ph, True)
+    s = np.empty((3, 3))
+    _matmul_into(h, ph, s)
     for i in range(3):
         s[i, i] += r_var[i]
-    gain = ph @ np.linalg.inv(s)
+    gain = np.empty((N_AUG, 3))
+    _gain_into(ph, s, gain)
     for i in range(N_AUG):
         for j in range(3):
             z[i] += gain[i, j] * (y[j] - yh[j])
-    _symmetrize_into(pm - gain @ s @ gain.T, pm)
+    gs = np.empty((N_AUG, 3))
+    _matmul_into(gain, s, gs)
+    pn = np.empty((N_AUG, N_AUG))
+    _matmul_into(gs, gain, pn, True)
+    for i in range(N_AUG):
+        for j in range(N_AUG):
+            pn[i, j] = pm[i, j] - pn[i, j]
+    _symmetrize_into(pn, pm)
 
 
 @njit
@@ -318,8 +387,10 @@ def residual_step(state, y, u_cmd, t, dt, r_var, q_vel, q_dist, thresholds, rela
             return 0
     if not math.isfinite(stat):
         return 0
-    state[:N_AUG] = z
-    state[_P0:_MON] = pm.ravel()
+    for i in range(N_AUG):
+        state[i] = z[i]
+        for j in range(N_AUG):
+            state[_P0 + i * N_AUG + j] = pm[i, j]
     state[_MON + 3] = ubar[0]
     state[_MON + 4] = ubar[1]
     state[_MON + 5] = mbar

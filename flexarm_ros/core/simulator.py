@@ -227,13 +227,19 @@ def run_loop(k0, k1, dt, x, xh, mon, faults, collisions, noise, cpr, torque_limi
         lam, dls = _observer_step_ws(xh, y, u, ref, dt, field, gamma, eta, sigma, kp, kd, p,
                                      obs_ws, xhn)
         out_t[k] = t
-        out_x[k] = x
-        out_xh[k] = xh
-        out_y[k] = y
-        out_u[k] = u
-        out_um[k] = u_motor
-        out_ue[k] = u_ext
-        out_ref[k] = ref
+        # element by element: a row assignment (out_x[k] = x) compiles numba's shape-error
+        # formatting, 4.6 s of this loop's compilation (bench/bench_compile.py)
+        for i in range(8):
+            out_x[k, i] = x[i]
+            out_xh[k, i] = xh[i]
+        for i in range(4):
+            out_ref[k, i] = ref[i]
+        for i in range(3):
+            out_y[k, i] = y[i]
+        for i in range(2):
+            out_u[k, i] = u[i]
+            out_um[k, i] = u_motor[i]
+            out_ue[k, i] = u_ext[i]
         out_eps[k] = eps
         out_flag[k] = flag
         out_lam[k] = lam
