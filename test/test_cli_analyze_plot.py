@@ -240,6 +240,21 @@ def test_bad_arguments_exit_2(fault, capsys, args, text):
     assert err.count('\n') == 1
 
 
+@pytest.mark.parametrize('args, text', [
+    (['-p', 'observer.bogus=1'], 'observer.bogus'),
+    (['--scenario', 'nominal', '-p', 'monitor.dwell=-1'], 'monitor.dwell'),
+])
+def test_bad_settings_are_refused_before_the_series_are_read(
+        fault, capsys, monkeypatch, args, text):
+    from flexarm_ros.bag import series
+
+    def unread(*_args, **_kwargs):
+        raise AssertionError('the series were read')
+    monkeypatch.setattr(series, 'series_from_bag', unread)
+    assert analyze_main([str(fault['bag']), *args]) == 2
+    assert text in capsys.readouterr().err
+
+
 def _file(path, data):
     path.write_bytes(data)
     return path

@@ -59,7 +59,7 @@ from flexarm_ros.core.simulator import RESIDUAL_SERIES, SERIES
 from flexarm_ros.core.yamlsafe import safe_load
 
 __all__ = ['RecordedRun', 'detect_namespace', 'events_from_messages', 'parse_joint_state',
-           'series_from_bag']
+           'recorded_scenario', 'series_from_bag']
 
 #: Stamped topics read into the series: key -> (topic, fields, joint names).
 _STAMPED = {
@@ -219,6 +219,17 @@ def _scenario_from_metadata(meta, path, notes):
         detail = ' '.join(str(exc).split())
         notes.append(f'the scenario of the flexarm metadata record is unusable: {detail}')
         return None
+
+
+def recorded_scenario(reader):
+    """
+    Return the scenario of a bag's ``flexarm`` metadata record, read without its messages.
+
+    None when the bag has none or an unusable one (:func:`series_from_bag`
+    then says why in its notes).
+
+    """
+    return _scenario_from_metadata(reader.metadata(METADATA_NAME), reader.path, [])
 
 
 def _event_key(event):

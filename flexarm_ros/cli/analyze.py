@@ -386,12 +386,19 @@ def main(argv=None):
 
     try:
         from flexarm_ros.bag import BagError, open_bag
-        from flexarm_ros.bag.series import series_from_bag
+        from flexarm_ros.bag.series import recorded_scenario, series_from_bag
     except ImportError as exc:  # rclpy or a message package missing
         _error(f'reading bags needs the ROS 2 Python packages: {exc}')
         return 2
     try:
         with open_bag(args.bag, allow_truncated=args.allow_truncated) as reader:
+            # a bad --scenario or -p is refused before the series are read (seconds for a
+            # long bag); a bag without a scenario has its defaults checked after
+            if args.scenario is not None or args.param:
+                base = (load_scenario(args.scenario) if args.scenario is not None
+                        else recorded_scenario(reader))
+                if base is not None and args.param:
+                    apply_overrides(base, args.param)
             recording = series_from_bag(reader, args.namespace)
         scenario = scenario_for(recording, args.scenario, args.param)
         series, result, notes = analyze_recording(recording, scenario)
