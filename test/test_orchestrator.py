@@ -13,7 +13,10 @@ once, recorded, and shared by the tests of its series and of its recording
 its ``sim/state`` equal to the collected and the offline series. Command
 lines record into ``tmp_path`` or not at all (``--no-record``), never into the
 working directory. DDS is isolated: a domain of the test run's own, localhost
-discovery (``ros_helpers.isolate_dds``).
+discovery (``ros_helpers.isolate_dds``). The graphs of the killed, dead and
+failing nodes leave out the markers node, which plays no part there (a node
+process less to start); the ``FAULT`` runs and the Ctrl-C test start it, as
+``flexarm-run`` does by default.
 """
 
 import datetime
@@ -285,7 +288,8 @@ def test_separate_processes_match_the_offline_run(offline, fault_runs, record_pr
     assert '[FATAL]' not in log, [ln for ln in log.splitlines() if '[FATAL]' in ln]
     graph = result.graph
     assert graph['nodes'][-1] == 'controller' and graph['mode'] == 'processes'
-    assert graph['step_timeouts'] == 0, graph
+    assert graph['step_timeouts'] == 0, (graph, [ln for ln in log.splitlines()
+                                                 if 'torque command' in ln or 'WARN' in ln])
     worst = _check_series(result, ref)
     _check_detected(result.series, sim, sc)
     # a clean shutdown: every node ended on SIGINT with status 0
@@ -412,7 +416,7 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
     # lags the plant (0.5 s of sim time seen under load, the two CI failures: restarts at
     # about 1.98 s). The plant steps on without the dead node.
     sc = _scenario('actuator_fault', ['duration=5', 'events=[]', 'monitor.dwell=0.5'])
-    opts = RunOptions(mode='processes', namespace='kill',
+    opts = RunOptions(mode='processes', namespace='kill', markers=False,
                       node_params={'plant': {'step_timeout': 0.1, 'duration': 1.0}})
     with GraphRun(sc, opts) as run:
         col = run.collector
@@ -475,7 +479,7 @@ def test_killed_nodes_leave_the_plant_running_and_the_graph_recovers(record_prop
 @pytest.mark.slow
 def test_a_node_that_fails_to_start_fails_the_run():
     sc = _scenario('actuator_fault', ['duration=1', 'events[0].start=0.5'])
-    opts = RunOptions(mode='processes', namespace='bad',
+    opts = RunOptions(mode='processes', namespace='bad', markers=False,
                       node_params={'monitor': {'monitor.dwell': -1.0}}, start_timeout=60.0)
     result = run_graph(sc, opts)
     assert result.status == 'failed'
@@ -552,7 +556,7 @@ def _gone(pid):
 @pytest.mark.slow
 def test_cli_dead_node_exits_nonzero_naming_it():
     cli = _Cli('actuator_fault', '-p', 'duration=30', '-p', 'monitor.dwell=0.5',
-               '--namespace', 'die', '--no-record')
+               '--namespace', 'die', '--no-record', '--no-markers')
     try:
         # samples went round the loop (the monitor converged at 0.96 s of sim time): a
         # kill at the plant's start could come before the collector had any sample, and
@@ -573,7 +577,8 @@ def test_cli_dead_node_exits_nonzero_naming_it():
 @pytest.mark.slow
 def test_cli_a_dead_recorder_is_reported_the_run_goes_on(tmp_path):
     bag_path = tmp_path / 'cut.mcap'
-    cli = _Cli('nominal', '-p', 'duration=1.5', '--namespace', 'cut', '--record', str(bag_path))
+    cli = _Cli('nominal', '-p', 'duration=1.5', '--namespace', 'cut', '--record', str(bag_path),
+               '--no-markers')
     try:
         wait_for(lambda: 'recorder' in cli.pids(), 90.0, 'the recorder to start')
         wait_for(lambda: bag_path.exists(), 90.0, 'the recording to begin')
