@@ -318,3 +318,27 @@ def test_live_retuning_and_structural_refusal(ros, ns, cleanup):
     assert _set(ros, client, 'observer.field', 'open_loop').successful
     assert observer.observer.eta == 0.125 and observer.observer.field == 'open_loop'
     np.testing.assert_array_equal(observer.observer.gamma, [1.0, 2.0, 3.0, 4.0, 5.0])
+
+
+def test_connected_names_the_links_not_matched_yet(ros, ns, cleanup):
+    """``~/connected``: a known publisher whose QoS cannot match keeps it unsuccessful."""
+    from rclpy.qos import QoSProfile
+    from std_srvs.srv import Trigger
+    obs = ros.add(ObserverNode(context=ros.context, namespace=ns,
+                               parameter_overrides=[Parameter('input_timeout', value=5.0)]))
+    feeder = Feeder(ros, ns)
+    client = feeder.rec.create_client(Trigger, f'{ns}/observer/connected')
+    wait_for(client.service_is_ready, 10.0, 'the observer service')
+    feeder.connect()  # the observer's inputs matched from the publishers' side
+    # the observer's own side too, and its outputs to the feeder's subscriptions
+    wait_for(lambda: obs.unmatched_endpoints() == [], 10.0, 'every link matched')
+    answer = ros.result(client.call_async(Trigger.Request()))
+    assert answer.success and answer.message == 'connected'
+    # a best-effort command publisher never matches the observer's reliable subscription
+    feeder.rec.create_publisher(JointState, 'torque_command', QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))
+    wait_for(lambda: obs.unmatched_endpoints() != [], 10.0, 'the unmatched publisher known')
+    assert obs.unmatched_endpoints() == [f'{ns}/torque_command (subscription)']
+    answer = ros.result(client.call_async(Trigger.Request()))
+    assert not answer.success
+    assert answer.message == f'not matched yet: {ns}/torque_command (subscription)'

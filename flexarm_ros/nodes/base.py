@@ -109,6 +109,47 @@ class FlexarmNode(Node):
         self.diagnostics_publisher = self.create_publisher(
             DiagnosticArray, Topics.DIAGNOSTICS, DIAGNOSTICS_QOS)
 
+    def unmatched_endpoints(self):
+        """
+        Return the node's topics in its namespace with a known peer not matched yet.
+
+        A subscription whose topic the graph knows more publishers of than it
+        has matched, or a publisher with more known subscribers than matched
+        ones. A sample published before both sides of a link have matched is
+        not delivered: the lockstep loop must not start before every loop
+        node's list is empty (``~/connected``, :meth:`serve_connected`).
+        """
+        prefix = self.get_namespace().rstrip('/') + '/'
+        out = []
+        for sub in self.subscriptions:
+            name = sub.topic_name
+            if name.startswith(prefix) and sub.get_publisher_count() < self.count_publishers(name):
+                out.append(f'{name} (subscription)')
+        for pub in self.publishers:
+            name = pub.topic_name
+            if name.startswith(prefix) and pub.get_subscription_count() < \
+                    self.count_subscribers(name):
+                out.append(f'{name} (publisher)')
+        return sorted(out)
+
+    def serve_connected(self):
+        """
+        Offer ``~/connected`` (``std_srvs/srv/Trigger``): whether every link is matched.
+
+        Success when :meth:`unmatched_endpoints` is empty; otherwise the
+        message names the topics still waiting. ``flexarm-run`` calls it on
+        the loop nodes before it starts the plant.
+        """
+        from std_srvs.srv import Trigger
+
+        def answer(_request, response):
+            missing = self.unmatched_endpoints()
+            response.success = not missing
+            response.message = 'connected' if not missing else \
+                'not matched yet: ' + ', '.join(missing)
+            return response
+        self.connected_service = self.create_service(Trigger, '~/connected', answer)
+
     def _shutdown_safe(self, callback):
         """
         Wrap a callback so that a stop racing with it ends it quietly.

@@ -89,6 +89,7 @@ class ControllerNode(FlexarmNode):
         self._last_second = -1
         self._rejected_reported = 0
         self.enable_parameter_validation()
+        self.serve_connected()  # flexarm-run starts the plant once its links match
 
     @staticmethod
     def _build_controller(values):

@@ -161,6 +161,7 @@ class MonitorNode(FlexarmNode):
         if self.detector in RESIDUAL_DETECTORS:
             self._start_residual()
         self.enable_parameter_validation()
+        self.serve_connected()  # flexarm-run starts the plant once its links match
 
     def _build_residual(self, values):
         """Return the residual detector and the isolator of the parameter ``values``."""

@@ -119,6 +119,7 @@ class ObserverNode(FlexarmNode):
         self.buffer = StampBuffer((_ENC, _TIP, _CMD, _REF), _MAX_PENDING)
         self._reset_stream()
         self.enable_parameter_validation()
+        self.serve_connected()  # flexarm-run starts the plant once its links match
 
     # ------------------------------------------------------------------ parameters
 

@@ -68,6 +68,8 @@ _PUBLISHER = {'x': 'plant', 'enc': 'plant', 'tip': 'plant', 'applied': 'plant',
 _STAMPED_KEYS = ('x', 'xhat', 'enc', 'tip', 'u', 'ref', 'applied', 'monitor')
 #: Period of the collector's batches (:meth:`Collector.drain`) [s].
 DRAIN_PERIOD = 0.01
+#: The nodes that answer ``~/connected`` (``FlexarmNode.serve_connected``).
+CONNECTED_NODES = ('observer', 'controller', 'monitor')
 #: Plant status counters copied into the run's facts as integers.
 _PLANT_COUNTERS = ('commands_on_time', 'commands_missed', 'rejected_commands',
                    'stale_commands')
@@ -220,6 +222,9 @@ class Collector(DrainedSubscriptions, Node):
         self.subs['clock'] = self.create_subscription(
             Clock, Topics.CLOCK, Drained(self.clock_callback), CLOCK_QOS, raw=True)
         self.start_client = self.create_client(Trigger, 'plant/start')
+        #: ``~/connected`` of the loop nodes (their links matched), asked before the start.
+        self.connected_clients = {name: self.create_client(Trigger, f'{name}/connected')
+                                  for name in CONNECTED_NODES}
 
     # ------------------------------------------------------------------ callbacks
 

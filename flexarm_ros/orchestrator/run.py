@@ -15,11 +15,12 @@ and the result. :func:`run_graph` runs it to its end, also when interrupted
 
 Start: the collector, then the recorder, then the nodes, the plant with
 ``autostart: false`` (it publishes ``/clock`` 0 and takes no step); once the
-collector sees every node's publishers (and the graph their subscriptions)
-and the recorder subscribes to every topic, the orchestrator calls the
-plant's ``~/start`` (:meth:`GraphRun.start_plant`), again while the plant
-refuses because its own view of the loop is not connected yet, so that no
-subscriber misses sample 0. The run ends when the plant reports ``run
+collector sees every node's publishers (and the graph their subscriptions),
+the recorder subscribes to every topic and the loop nodes answer their
+``~/connected`` with success (each of their links matched on their side),
+the orchestrator calls the plant's ``~/start`` (:meth:`GraphRun.start_plant`),
+again while the plant refuses because its own view of the loop is not
+connected yet, so that no subscriber misses sample 0. The run ends when the plant reports ``run
 complete`` on ``/diagnostics`` and the samples are in (or all ``n_steps``
 samples are in), when a node process dies, or after the wall-clock timeout.
 Shutdown sends SIGINT to the node processes, waits, then SIGTERM and
@@ -48,9 +49,7 @@ __all__ = ['GraphRun', 'Interrupted', 'interrupt_on_signals', 'run_graph']
 #: Wall time to wait for the last samples once the plant reports completion [s].
 _GRACE = 3.0
 _POLL = 0.01
-#: Wall time between the collector seeing every node and the plant's ``~/start`` [s].
-_SETTLE = 0.5
-#: Wall time between two ``~/start`` calls the plant refused [s].
+#: Wall time between two ``~/start`` (or ``~/connected``) calls refused [s].
 _START_RETRY = 0.1
 
 
@@ -160,7 +159,12 @@ class GraphRun:
                    f'the nodes {", ".join(self.names)} to come up')
         if self.recording is not None:
             self.recording.wait_subscribed(self.collector, self.deadline, self.check, self._note)
-        time.sleep(_SETTLE)  # the node-to-node links match like the collector's did
+        # every node-to-node link matched on both sides: a sample sent before its reader
+        # matched is lost (the observer once missed the command of sample 0 after a fixed
+        # 0.5 s wait here, and stepped with held inputs)
+        for name, client in self.collector.connected_clients.items():
+            if name in self.names:
+                self._call_until_success(client, self._start_limit(), name)
         self.plant_start_wall = time.monotonic()
         self.start_plant(self._start_limit())
         return self
@@ -209,15 +213,20 @@ class GraphRun:
             ``timed out ...`` with the plant's last refusal, or a node died.
 
         """
-        client = self.collector.start_client
+        answer = self._call_until_success(self.collector.start_client, deadline, 'plant')
+        self._note(f'plant: {answer}')
+        return answer
+
+    def _call_until_success(self, client, deadline, node):
+        """Call the ``Trigger`` service of ``client`` until it succeeds; return its message."""
         name = client.srv_name
-        self._wait(client.service_is_ready, deadline, f'the plant service {name}')
+        self._wait(client.service_is_ready, deadline, f'the {node} service {name}')
         answer = 'no answer'
         while True:
             future = client.call_async(Trigger.Request())
             try:
                 self._wait(future.done, deadline,
-                           f'the plant to answer {name} (last answer: {answer})')
+                           f'the {node} to answer {name} (last answer: {answer})')
             except OrchestratorError:
                 client.remove_pending_request(future)
                 raise
@@ -226,12 +235,11 @@ class GraphRun:
                 raise OrchestratorError(f'{name} failed: {future.exception()}')
             answer = response.message
             if response.success:
-                self._note(f'plant: {answer}')
                 return answer
             if time.monotonic() >= deadline:
                 raise OrchestratorError(
                     f'timed out after {time.monotonic() - self.start_wall:.1f} s waiting for '
-                    f'the plant to accept {name} (last answer: {answer})')
+                    f'the {node} to accept {name} (last answer: {answer})')
             self.check()
             time.sleep(_START_RETRY)
 
