@@ -128,9 +128,11 @@ def _matmul_into(a, b, out, transpose_b=False):
     """
     Write ``a @ b`` (``a @ b.T`` if ``transpose_b``) into ``out``, a third array.
 
-    Plain loops: the matrices are at most 10 x 10, and numba's ``@`` (BLAS)
-    and ``np.linalg.inv`` (LAPACK) took 17 of the residual kernels' 37 s of
-    compilation for no speed (``bench/bench_compile.py``).
+    Plain loops: the matrices are at most 10 x 10. numba compiles the library
+    code of ``@`` (BLAS), of ``np.linalg.inv`` (LAPACK) and of slice
+    assignments again in every process that compiles a kernel using them:
+    8.8 s of the residual group's 26.0 s (``bench/bench_compile.py``), and the
+    step is faster without them.
     """
     n, m = a.shape
     cols = b.shape[0] if transpose_b else b.shape[1]

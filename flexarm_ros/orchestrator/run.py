@@ -20,9 +20,10 @@ the recorder subscribes to every topic and the loop nodes answer their
 ``~/connected`` with success (each of their links matched on their side),
 the orchestrator calls the plant's ``~/start`` (:meth:`GraphRun.start_plant`),
 again while the plant refuses because its own view of the loop is not
-connected yet, so that no subscriber misses sample 0. The run ends when the plant reports ``run
-complete`` on ``/diagnostics`` and the samples are in (or all ``n_steps``
-samples are in), when a node process dies, or after the wall-clock timeout.
+connected yet, so that no subscriber misses sample 0. The run ends when the
+plant reports ``run complete`` on ``/diagnostics`` and the samples are in (or
+all ``n_steps`` samples are in), when a node process dies, or after the
+wall-clock timeout.
 Shutdown sends SIGINT to the node processes, waits, then SIGTERM and
 SIGKILL; then the recorder is stopped.
 """
