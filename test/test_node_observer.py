@@ -45,9 +45,14 @@ class Feeder:
         self.command = node.create_publisher(JointState, 'torque_command', COMMAND_QOS)
         self.reference = node.create_publisher(JointState, 'reference', COMMAND_QOS)
 
-    def connect(self):
+    def connect(self, observer=None):
+        """Wait until the links are matched on both sides (a sample sent before is lost)."""
         for pub in (self.encoders, self.tip, self.command, self.reference):
             wait_for(lambda: pub.get_subscription_count() > 0, 5.0, pub.topic_name)
+        for sub in self.rec.subscriptions:
+            wait_for(lambda: sub.get_publisher_count() > 0, 5.0, sub.topic_name)
+        if observer is not None:  # the observer's side: its inputs and outputs
+            wait_for(lambda: observer.unmatched_endpoints() == [], 5.0, 'the observer links')
 
     def sensors(self, k, y, encoders=True, tip=True):
         stamp = stamp_from_ns(stamp_ns(k, DT))
@@ -137,7 +142,7 @@ def test_descriptors_and_qos(ros, ns, cleanup):
 def test_buffers_by_stamp_steps_once_and_recovers(ros, ns, cleanup):
     feeder = Feeder(ros, ns)
     observer = _observer(ros, ns, initial_estimate=XHAT0, input_timeout=0.1, max_lag=2)
-    feeder.connect()
+    feeder.connect(observer)
     ref_obs = _reference_observer()
 
     # sample 0: the estimate xhat_0 is published once both sensors are in
@@ -256,7 +261,7 @@ def test_open_loop_field_needs_the_command(ros, ns, cleanup):
     feeder = Feeder(ros, ns)
     observer = _observer(ros, ns, initial_estimate=XHAT0,
                          **{'observer.field': 'open_loop'})
-    feeder.connect()
+    feeder.connect(observer)
     ref_obs = _reference_observer('open_loop')
     feeder.sensors(0, Y[0])
     feeder.estimate(0)
@@ -305,7 +310,7 @@ def test_invalid_parameter_updates_refused(ros, ns, cleanup, name, value, reason
 def test_live_retuning_and_structural_refusal(ros, ns, cleanup):
     feeder = Feeder(ros, ns)
     observer = _observer(ros, ns)
-    feeder.connect()
+    feeder.connect(observer)
     client = ros.parameter_client(feeder.rec, observer)
     assert _set(ros, client, 'initial_estimate', XHAT0).successful  # before the first sample
     np.testing.assert_array_equal(observer.observer.xhat, XHAT0)
@@ -326,14 +331,22 @@ def test_connected_names_the_links_not_matched_yet(ros, ns, cleanup):
     from std_srvs.srv import Trigger
     obs = ros.add(ObserverNode(context=ros.context, namespace=ns,
                                parameter_overrides=[Parameter('input_timeout', value=5.0)]))
-    feeder = Feeder(ros, ns)
-    client = feeder.rec.create_client(Trigger, f'{ns}/observer/connected')
+    client = ros.node('asker', namespace=ns).create_client(Trigger, f'{ns}/observer/connected')
     wait_for(client.service_is_ready, 10.0, 'the observer service')
+    # no publisher of its inputs yet: each input is named
+    answer = ros.result(client.call_async(Trigger.Request()))
+    inputs = [f'{ns}/{topic} (subscription)' for topic in (
+        'encoders', 'reference', 'tip_deflection/stamped', 'torque_command')]
+    assert not answer.success and answer.message == 'not matched yet: ' + ', '.join(inputs)
+    feeder = Feeder(ros, ns)
     feeder.connect()  # the observer's inputs matched from the publishers' side
     # the observer's own side too, and its outputs to the feeder's subscriptions
     wait_for(lambda: obs.unmatched_endpoints() == [], 10.0, 'every link matched')
     answer = ros.result(client.call_async(Trigger.Request()))
-    assert answer.success and answer.message == 'connected'
+    # the matched subscriptions of its publishers: the feeder's, and none of the viz topic
+    assert answer.success and answer.message == (
+        f'connected: {ns}/estimated_encoders=1, {ns}/estimated_state=1, '
+        f'{ns}/viz/estimated_state=0'), answer.message
     # a best-effort command publisher never matches the observer's reliable subscription
     feeder.rec.create_publisher(JointState, 'torque_command', QoSProfile(
         depth=10, reliability=ReliabilityPolicy.BEST_EFFORT))

@@ -111,19 +111,23 @@ class FlexarmNode(Node):
 
     def unmatched_endpoints(self):
         """
-        Return the node's topics in its namespace with a known peer not matched yet.
+        Return the node's topics in its namespace whose links are not all matched yet.
 
-        A subscription whose topic the graph knows more publishers of than it
-        has matched, or a publisher with more known subscribers than matched
-        ones. A sample published before both sides of a link have matched is
-        not delivered: the lockstep loop must not start before every loop
-        node's list is empty (``~/connected``, :meth:`serve_connected`).
+        A subscription (an input of the node) without a matched publisher, or
+        with fewer than the graph knows of; a publisher with fewer matched
+        subscribers than the graph knows of. A sample published before both
+        sides of a link have matched is not delivered: the lockstep loop must
+        not start before every loop node's list is empty (``~/connected``,
+        :meth:`serve_connected`). The graph of a node's own participant may
+        not know a peer the others already see: an input counts as matched
+        only once a publisher is.
         """
         prefix = self.get_namespace().rstrip('/') + '/'
         out = []
         for sub in self.subscriptions:
             name = sub.topic_name
-            if name.startswith(prefix) and sub.get_publisher_count() < self.count_publishers(name):
+            if name.startswith(prefix) and \
+                    sub.get_publisher_count() < max(1, self.count_publishers(name)):
                 out.append(f'{name} (subscription)')
         for pub in self.publishers:
             name = pub.topic_name
@@ -132,21 +136,32 @@ class FlexarmNode(Node):
                 out.append(f'{name} (publisher)')
         return sorted(out)
 
+    def matched_subscribers(self):
+        """Return ``{topic: matched subscriptions}`` of the node's publishers in its namespace."""
+        prefix = self.get_namespace().rstrip('/') + '/'
+        return {pub.topic_name: pub.get_subscription_count() for pub in self.publishers
+                if pub.topic_name.startswith(prefix)}
+
     def serve_connected(self):
         """
         Offer ``~/connected`` (``std_srvs/srv/Trigger``): whether every link is matched.
 
-        Success when :meth:`unmatched_endpoints` is empty; otherwise the
-        message names the topics still waiting. ``flexarm-run`` calls it on
-        the loop nodes before it starts the plant.
+        Success when :meth:`unmatched_endpoints` is empty, the message then
+        ``connected: topic=n, ...`` with the matched subscriptions of each of
+        the node's publishers (:meth:`matched_subscribers`: a publisher's
+        node may not know a subscriber others see); otherwise the message
+        names the topics still waiting. ``flexarm-run`` calls it on the loop
+        nodes before it starts the plant, until each publisher has matched
+        every subscription its own graph knows of.
         """
         from std_srvs.srv import Trigger
 
         def answer(_request, response):
             missing = self.unmatched_endpoints()
             response.success = not missing
-            response.message = 'connected' if not missing else \
-                'not matched yet: ' + ', '.join(missing)
+            response.message = 'connected: ' + ', '.join(
+                f'{name}={count}' for name, count in self.matched_subscribers().items()) \
+                if not missing else 'not matched yet: ' + ', '.join(missing)
             return response
         self.connected_service = self.create_service(Trigger, '~/connected', answer)
 

@@ -165,7 +165,7 @@ class GraphRun:
         # 0.5 s wait here, and stepped with held inputs)
         for name, client in self.collector.connected_clients.items():
             if name in self.names:
-                self._call_until_success(client, self._start_limit(), name)
+                self._wait_connected(client, name)
         self.plant_start_wall = time.monotonic()
         self.start_plant(self._start_limit())
         return self
@@ -217,6 +217,31 @@ class GraphRun:
         answer = self._call_until_success(self.collector.start_client, deadline, 'plant')
         self._note(f'plant: {answer}')
         return answer
+
+    def _wait_connected(self, client, node):
+        """
+        Wait until ``node``'s ``~/connected`` succeeds and its publishers match what we see.
+
+        Its inputs are matched on its side; each of its publishers must also
+        have matched as many subscriptions as the collector's graph knows of
+        on that topic (the publishing node may not have discovered them yet).
+        """
+        deadline = self._start_limit()
+        while True:
+            answer = self._call_until_success(client, deadline, node)
+            counts = dict(item.rsplit('=', 1) for item in
+                          answer.partition(': ')[2].split(', ') if '=' in item)
+            short = [f'{topic}: {count} of {self.collector.count_subscribers(topic)}'
+                     for topic, count in counts.items()
+                     if int(count) < self.collector.count_subscribers(topic)]
+            if not short:
+                return
+            if time.monotonic() >= deadline:
+                raise OrchestratorError(
+                    f'timed out after {time.monotonic() - self.start_wall:.1f} s waiting for '
+                    f'the {node} to match the subscriptions of its topics ({"; ".join(short)})')
+            self.check()
+            time.sleep(_START_RETRY)
 
     def _call_until_success(self, client, deadline, node):
         """Call the ``Trigger`` service of ``client`` until it succeeds; return its message."""
