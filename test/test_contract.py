@@ -107,3 +107,14 @@ def test_layout_of_a_new_shape():
     data = layout.encode(5, (1.5, -1.5))
     msg = deserialize_message(data, JointState)
     assert list(msg.position) == [1.5] and list(msg.effort) == [-1.5] and not msg.velocity
+
+
+def test_connected_answer_round_trip():
+    from flexarm_ros.contract.diagnostics import connected_counts, connected_message
+    matched = {'/arm/estimated_encoders': 2, '/arm/viz/estimated_state': 0}
+    message = connected_message(matched, [])
+    assert message == 'connected: /arm/estimated_encoders=2, /arm/viz/estimated_state=0'
+    assert connected_counts(message) == matched
+    assert connected_counts(connected_message({}, [])) == {}
+    assert connected_message(matched, ['/arm/encoders (subscription)']) == \
+        'not matched yet: /arm/encoders (subscription)'

@@ -6,7 +6,9 @@ One builder per node's status content (:func:`plant_status`,
 used by the nodes and by ``flexarm-sim --record`` alike, and
 :func:`diagnostic_array`, the ``DiagnosticArray`` of one status; and the
 residual detector's isolation decisions on ``monitor/isolation``
-(:func:`isolation_status`, read back by :func:`isolation_result`).
+(:func:`isolation_status`, read back by :func:`isolation_result`); the
+answer of the loop nodes' ``~/connected`` (:func:`connected_message`, read
+back by :func:`connected_counts`).
 """
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -19,6 +21,8 @@ from flexarm_ros.core.names import describe, RESULT_FIELDS
 __all__ = [
     'COMPONENTS',
     'FLAG_STATUS',
+    'connected_counts',
+    'connected_message',
     'controller_status',
     'diagnostic_array',
     'format_value',
@@ -195,3 +199,23 @@ def isolation_result(status):
     """Return the decision (dict of the RESULT_FIELDS) carried by an isolation status."""
     values = {kv.key: kv.value for kv in status.values}
     return {k: float(values.get(k, 'nan')) for k in RESULT_FIELDS}
+
+
+def connected_message(matched, missing):
+    """
+    Return the message of a ``~/connected`` answer.
+
+    ``connected: <topic>=<n>, ...`` with the matched subscriptions of each of
+    the node's publishers (``matched``, a dict) when nothing is ``missing``;
+    else ``not matched yet: <what>, ...``.
+    """
+    if missing:
+        return 'not matched yet: ' + ', '.join(missing)
+    return 'connected: ' + ', '.join(f'{topic}={count}' for topic, count in matched.items())
+
+
+def connected_counts(message):
+    """Return ``{topic: matched subscriptions}`` of a successful ``~/connected`` message."""
+    items = message.partition(': ')[2].split(', ')
+    return {topic: int(count) for topic, _, count in
+            (item.rpartition('=') for item in items if '=' in item)}

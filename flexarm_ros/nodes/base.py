@@ -15,9 +15,10 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from std_srvs.srv import Trigger
 
 from flexarm_ros.contract.dds import use_dds_profile
-from flexarm_ros.contract.diagnostics import diagnostic_array
+from flexarm_ros.contract.diagnostics import connected_message, diagnostic_array
 from flexarm_ros.contract.topics import DIAGNOSTICS_QOS, NAMESPACE, Topics, VIZ_TOPICS
 from flexarm_ros.core.sampling import PeriodSampler
 from flexarm_ros.nodes.drain import Drained
@@ -129,11 +130,8 @@ class FlexarmNode(Node):
             if name.startswith(prefix) and \
                     sub.get_publisher_count() < max(1, self.count_publishers(name)):
                 out.append(f'{name} (subscription)')
-        for pub in self.publishers:
-            name = pub.topic_name
-            if name.startswith(prefix) and pub.get_subscription_count() < \
-                    self.count_subscribers(name):
-                out.append(f'{name} (publisher)')
+        out += [f'{name} (publisher)' for name, matched in self.matched_subscribers().items()
+                if matched < self.count_subscribers(name)]
         return sorted(out)
 
     def matched_subscribers(self):
@@ -147,21 +145,18 @@ class FlexarmNode(Node):
         Offer ``~/connected`` (``std_srvs/srv/Trigger``): whether every link is matched.
 
         Success when :meth:`unmatched_endpoints` is empty, the message then
-        ``connected: topic=n, ...`` with the matched subscriptions of each of
-        the node's publishers (:meth:`matched_subscribers`: a publisher's
-        node may not know a subscriber others see); otherwise the message
-        names the topics still waiting. ``flexarm-run`` calls it on the loop
-        nodes before it starts the plant, until each publisher has matched
-        every subscription its own graph knows of.
+        giving the matched subscriptions of each of the node's publishers
+        (:meth:`matched_subscribers`: a publisher's node may not know a
+        subscriber others see); otherwise the message names the topics still
+        waiting (:func:`~flexarm_ros.contract.diagnostics.connected_message`).
+        ``flexarm-run`` calls it on the loop nodes before it starts the plant,
+        until each publisher has matched every subscription its own graph
+        knows of.
         """
-        from std_srvs.srv import Trigger
-
         def answer(_request, response):
             missing = self.unmatched_endpoints()
             response.success = not missing
-            response.message = 'connected: ' + ', '.join(
-                f'{name}={count}' for name, count in self.matched_subscribers().items()) \
-                if not missing else 'not matched yet: ' + ', '.join(missing)
+            response.message = connected_message(self.matched_subscribers(), missing)
             return response
         self.connected_service = self.create_service(Trigger, '~/connected', answer)
 

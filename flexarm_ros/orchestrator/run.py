@@ -35,6 +35,7 @@ import time
 
 from std_srvs.srv import Trigger
 
+from flexarm_ros.contract.diagnostics import connected_counts
 from flexarm_ros.nodes.common import write_params_file
 from flexarm_ros.orchestrator.collection import Collector
 from flexarm_ros.orchestrator.graph import (
@@ -52,6 +53,11 @@ _GRACE = 3.0
 _POLL = 0.01
 #: Wall time between two ``~/start`` (or ``~/connected``) calls refused [s].
 _START_RETRY = 0.1
+
+
+def _refused(response):
+    """Why a ``Trigger`` response refuses (its message), or None when it succeeds."""
+    return None if response.success else response.message
 
 
 class GraphRun:
@@ -220,31 +226,30 @@ class GraphRun:
 
     def _wait_connected(self, client, node):
         """
-        Wait until ``node``'s ``~/connected`` succeeds and its publishers match what we see.
+        Call ``node``'s ``~/connected`` until it succeeds and its publishers match what we see.
 
         Its inputs are matched on its side; each of its publishers must also
         have matched as many subscriptions as the collector's graph knows of
         on that topic (the publishing node may not have discovered them yet).
         """
-        deadline = self._start_limit()
-        while True:
-            answer = self._call_until_success(client, deadline, node)
-            counts = dict(item.rsplit('=', 1) for item in
-                          answer.partition(': ')[2].split(', ') if '=' in item)
-            short = [f'{topic}: {count} of {self.collector.count_subscribers(topic)}'
-                     for topic, count in counts.items()
-                     if int(count) < self.collector.count_subscribers(topic)]
-            if not short:
-                return
-            if time.monotonic() >= deadline:
-                raise OrchestratorError(
-                    f'timed out after {time.monotonic() - self.start_wall:.1f} s waiting for '
-                    f'the {node} to match the subscriptions of its topics ({"; ".join(short)})')
-            self.check()
-            time.sleep(_START_RETRY)
+        def refusal(response):
+            if not response.success:
+                return response.message
+            short = []
+            for topic, count in connected_counts(response.message).items():
+                known = self.collector.count_subscribers(topic)
+                if count < known:
+                    short.append(f'{topic}: {count} of {known} subscriptions matched')
+            return '; '.join(short) or None
+        self._call_until_success(client, self._start_limit(), node, refusal)
 
-    def _call_until_success(self, client, deadline, node):
-        """Call the ``Trigger`` service of ``client`` until it succeeds; return its message."""
+    def _call_until_success(self, client, deadline, node, refusal=_refused):
+        """
+        Call the ``Trigger`` service of ``client`` until it succeeds; return its message.
+
+        ``refusal(response)`` says why a response is not accepted, None when
+        it is (default: its message unless it succeeds).
+        """
         name = client.srv_name
         self._wait(client.service_is_ready, deadline, f'the {node} service {name}')
         answer = 'no answer'
@@ -259,9 +264,9 @@ class GraphRun:
             response = future.result()
             if response is None:
                 raise OrchestratorError(f'{name} failed: {future.exception()}')
-            answer = response.message
-            if response.success:
-                return answer
+            answer = refusal(response)
+            if answer is None:
+                return response.message
             if time.monotonic() >= deadline:
                 raise OrchestratorError(
                     f'timed out after {time.monotonic() - self.start_wall:.1f} s waiting for '
