@@ -248,7 +248,10 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
         self.depth = values['depth']
         self.queue_size = values['queue_size']
         self.path = self._resolve_path(values['path'])
+        #: ``{topic: record}``; the discovery timer adds to it while the orchestrator's
+        #: thread (an in-process run) reads it: other readers iterate :meth:`_snapshot`.
         self._records = {}
+        self._records_lock = threading.Lock()
         self._skipped = set()
         self.received = 0
         self.written = 0
@@ -366,7 +369,11 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
     @property
     def topics(self):
         """``{topic: type name}`` of the subscribed topics."""
-        return {name: rec.type_name for name, rec in self._records.items()}
+        return {name: rec.type_name for name, rec in self._snapshot()}
+
+    def _snapshot(self):
+        with self._records_lock:
+            return tuple(self._records.items())
 
     def discovery_callback(self):
         """Search the graph for new topics (timer); report the matching as soon as it changes."""
@@ -445,7 +452,8 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
             return None
         rec = _Topic(name, type_name, first in _STAMP_FIELDS)
         rec.msg_class = cls
-        self._records[name] = rec
+        with self._records_lock:
+            self._records[name] = rec
         return rec
 
     def _subscribe(self, rec, qos):
@@ -471,12 +479,12 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
 
     def received_counts(self):
         """``{topic: messages taken}`` of the recorded topics."""
-        return {name: rec.received for name, rec in self._records.items()}
+        return {name: rec.received for name, rec in self._snapshot()}
 
     def subscription_counts(self):
         """``{topic: matched publishers}`` of the recorder's subscriptions."""
         return {name: rec.subscription.get_publisher_count()
-                for name, rec in self._records.items() if rec.subscription is not None}
+                for name, rec in self._snapshot() if rec.subscription is not None}
 
     # ------------------------------------------------------------------ sim time
 
@@ -659,7 +667,7 @@ class RecorderNode(DrainedSubscriptions, FlexarmNode):
         the plant) waits until this is empty, as the status reports it.
         """
         out = []
-        for name, rec in self._records.items():
+        for name, rec in self._snapshot():
             if rec.subscription is None or not rec.recorded:
                 continue
             if rec.subscription.get_publisher_count() < max(1, self.count_publishers(name)):
