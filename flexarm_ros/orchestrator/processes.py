@@ -18,6 +18,7 @@ import sys
 import threading
 import time
 
+from flexarm_ros.orchestrator.forked import fork_context, forkable, ForkedPopen
 from flexarm_ros.orchestrator.graph import OrchestratorError
 
 __all__ = ['NodeProcess', 'describe_exit', 'stop_processes']
@@ -75,11 +76,17 @@ class NodeProcess:
         Output lines kept for error reports.
     niceness : int
         Added to the child's niceness (after the parent-death signal is set).
+    fork : bool
+        Fork a node of this package from the preloaded forkserver
+        (:mod:`~flexarm_ros.orchestrator.forked`) rather than execute
+        ``command``, where there is one (Linux) and ``command`` runs this
+        interpreter.
 
     """
 
-    def __init__(self, name, command, env, output=None, tail=40, niceness=0):
+    def __init__(self, name, command, env, output=None, tail=40, niceness=0, fork=True):
         self.name = name
+        self.fork = fork
         self.niceness = int(niceness)
         self.command = list(command)
         self.env = env
@@ -95,14 +102,27 @@ class NodeProcess:
         if self.running:
             raise OrchestratorError(f'{self.name}: already running (pid {self.popen.pid})')
         self.expected_exit = False
-        kwargs = {}
-        if sys.platform.startswith('linux'):
-            kwargs['preexec_fn'] = _child_setup(self.niceness)
-        self.popen = subprocess.Popen(
-            self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT, start_new_session=True, **kwargs)
+        ctx = fork_context() if self.fork and forkable(self.command) else None
+        if ctx is not None:
+            read_fd, write_fd = os.pipe()
+            try:
+                self.popen = ForkedPopen(ctx, self.command, self.env, write_fd, self.niceness)
+            except BaseException:
+                os.close(read_fd)
+                raise
+            finally:
+                os.close(write_fd)
+            stream = os.fdopen(read_fd, 'rb')
+        else:
+            kwargs = {}
+            if sys.platform.startswith('linux'):
+                kwargs['preexec_fn'] = _child_setup(self.niceness)
+            self.popen = subprocess.Popen(
+                self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT, start_new_session=True, **kwargs)
+            stream = self.popen.stdout
         self.starts += 1
-        self._reader = threading.Thread(target=self._read, args=(self.popen.stdout,),
+        self._reader = threading.Thread(target=self._read, args=(stream,),
                                         name=f'{self.name}-output', daemon=True)
         self._reader.start()
         return self

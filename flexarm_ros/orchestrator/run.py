@@ -38,6 +38,7 @@ from std_srvs.srv import Trigger
 from flexarm_ros.contract.diagnostics import connected_counts
 from flexarm_ros.nodes.common import write_params_file
 from flexarm_ros.orchestrator.collection import Collector
+from flexarm_ros.orchestrator.forked import start_forkserver
 from flexarm_ros.orchestrator.graph import (
     graph_node_names, NICENESS, node_command, normalize_namespace, OrchestratorError,
     RECORDER, ros_environment, run_parameters)
@@ -154,6 +155,8 @@ class GraphRun:
         timeout = opts.timeout if opts.timeout is not None else \
             default_timeout(self.scenario, opts.clock_mode)
         self.deadline = self.start_wall + timeout
+        if opts.mode == 'processes' and opts.python is None:
+            start_forkserver()  # its preload beside the collector's setup
         self.spinner = Spinner(opts, self.env)
         self.collector = self.spinner.add(Collector(
             self.scenario, self.namespace, self.spinner.context, collect=opts.collect))

@@ -1,0 +1,139 @@
+"""
+Node processes of the orchestrator: forked from the preloaded forkserver, or executed.
+
+:class:`~flexarm_ros.orchestrator.processes.NodeProcess` forks a node of the
+package from Python's forkserver (which has imported the nodes and numba)
+unless told not to (``fork=False``, ``FLEXARM_NODE_FORK=0``, another
+interpreter). Either way the node is a process of its own: its session, its
+environment, its output in the orchestrator's pipe, its exit code (negative
+for a signal), and it ends when the orchestrator dies.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+from ros_helpers import isolate_dds, wait_for
+
+from flexarm_ros.orchestrator import forked
+from flexarm_ros.orchestrator.processes import describe_exit, NodeProcess
+
+isolate_dds()
+LINUX = pytest.mark.skipif(not sys.platform.startswith('linux'),
+                           reason='the forkserver start and the parent-death signal are Linux')
+
+
+def _command(name, *ros_args):
+    return [sys.executable, '-m', f'flexarm_ros.nodes.{name}', '--ros-args',
+            '-r', f'__ns:=/proc_test_{os.getpid()}', *ros_args]
+
+
+def _env(**extra):
+    return dict(os.environ, PYTHONUNBUFFERED='1', **extra)
+
+
+def _gone(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    with open(f'/proc/{pid}/stat', encoding='utf-8') as stream:
+        return stream.read().split(')')[1].split()[0] == 'Z'
+
+
+def test_what_is_forked():
+    assert forked.forkable(_command('plant'))
+    assert not forked.forkable(['/other/python', *_command('plant')[1:]])
+    assert not forked.forkable([sys.executable, '-m', 'some.other.module'])
+    assert not forked.forkable([sys.executable, 'script.py'])
+
+
+def test_fork_can_be_turned_off(monkeypatch):
+    monkeypatch.setenv(forked.FORK_ENV, '0')
+    assert forked.fork_context() is None
+
+
+@LINUX
+def test_a_forked_node_is_a_process_of_its_own():
+    # the environment given is the node's: rcutils reads its output format at rclpy.init
+    proc = NodeProcess('injector', _command('injector'),
+                       _env(RCUTILS_CONSOLE_OUTPUT_FORMAT='forked-env {name}: {message}'))
+    proc.start()
+    try:
+        assert isinstance(proc.popen, forked.ForkedPopen)
+        wait_for(lambda: any('injector ready' in line for line in proc.lines) or not proc.running,
+                 60.0, 'the injector to come up')
+        assert proc.running, proc.tail(20)
+        ready = [line for line in proc.lines if 'injector ready' in line]
+        assert ready[0].startswith('forked-env '), ready
+        with open(f'/proc/{proc.pid}/comm', encoding='utf-8') as stream:
+            assert stream.read().strip() == 'injector'
+        assert os.getsid(proc.pid) == proc.pid  # a session of its own, as an executed one
+        proc.send(signal.SIGINT)
+        assert proc.wait(30.0) == 0, proc.tail(20)
+    finally:
+        proc.kill()
+    proc.join_output(5.0)
+    assert not proc.died and proc.returncode == 0
+
+
+@pytest.mark.parametrize('fork', [True, False], ids=['forked', 'executed'])
+def test_a_node_that_fails_exits_1_and_says_why(fork):
+    proc = NodeProcess('monitor', _command('monitor', '-p', 'monitor.dwell:=-1.0'), _env(),
+                       fork=fork).start()
+    try:
+        forkserver = forked.fork_context() is not None
+        assert isinstance(proc.popen, forked.ForkedPopen) == (fork and forkserver)
+        assert proc.wait(90.0) == 1
+        assert proc.died  # not asked for
+    finally:
+        if proc.running:
+            proc.kill()
+    proc.join_output(5.0)
+    assert 'monitor.dwell' in proc.tail(40), proc.tail(40)
+    assert proc.describe().endswith('exit code 1')
+
+
+@LINUX
+def test_a_killed_forked_node_reports_the_signal():
+    proc = NodeProcess('injector', _command('injector'), _env()).start()
+    try:
+        wait_for(lambda: proc.lines or not proc.running, 60.0, 'output of the injector')
+        assert proc.kill() == -signal.SIGKILL
+    finally:
+        proc.kill()
+    assert describe_exit(proc.returncode) == 'exit code -9 (SIGKILL)'
+    assert not proc.died  # kill() is asked for
+
+
+@LINUX
+def test_forked_nodes_end_with_the_orchestrator(tmp_path):
+    """SIGKILL the orchestrator: its forkserver ends, and the node with it (parent death)."""
+    script = textwrap.dedent(f"""
+        import os, signal, sys, time
+        from flexarm_ros.orchestrator.processes import NodeProcess
+        proc = NodeProcess('injector', {_command('injector')!r}, dict(os.environ)).start()
+        print(proc.pid, flush=True)
+        deadline = time.monotonic() + 60
+        while not any('injector ready' in line for line in proc.lines):
+            assert proc.running and time.monotonic() < deadline, proc.tail(20)
+            time.sleep(0.01)
+        print('ready', flush=True)
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    # into files, not pipes: a forkserver that outlived the orchestrator would hold them open
+    out, err = tmp_path / 'stdout', tmp_path / 'stderr'
+    with open(out, 'w', encoding='utf-8') as stdout, open(err, 'w', encoding='utf-8') as stderr:
+        code = subprocess.run([sys.executable, '-c', script], stdout=stdout, stderr=stderr,
+                              timeout=120, env=_env()).returncode
+    assert code == -signal.SIGKILL, err.read_text()
+    pid, ready = out.read_text().split()
+    assert ready == 'ready', out.read_text()
+    try:
+        wait_for(lambda: _gone(int(pid)), 20.0, 'the node to end with its orchestrator')
+    finally:
+        if not _gone(int(pid)):
+            os.kill(int(pid), signal.SIGKILL)
