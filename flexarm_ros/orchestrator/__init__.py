@@ -11,7 +11,7 @@ simulator. The parts, each a module to read on its own:
 - :mod:`~flexarm_ros.orchestrator.processes`: process supervision
   (:class:`NodeProcess`, :func:`stop_processes`, the parent-death signal);
 - :mod:`~flexarm_ros.orchestrator.forked`: node processes forked from
-  Python's forkserver, which has imported the nodes and numba once
+  Python's forkserver, which has imported numba and the numeric core once
   (:mod:`~flexarm_ros.orchestrator.preload`), instead of started from scratch;
 - :mod:`~flexarm_ros.orchestrator.spin`: the orchestrator's context,
   executor (:data:`EXECUTORS`) and spin thread;

@@ -6,8 +6,8 @@ of its start importing (rclpy, numpy, numba, scipy through numba) and
 initialising numba's compiler target before it loads its kernels: 1.5-2 s of
 CPU per node here, the same work in every process. :func:`start_forked`
 starts the node instead as a child of Python's forkserver
-(:mod:`multiprocessing.forkserver`), which has imported the node modules
-and initialised numba once (:mod:`flexarm_ros.orchestrator.preload`); the
+(:mod:`multiprocessing.forkserver`), which has imported numba and the numeric
+core and initialised numba once (:mod:`flexarm_ros.orchestrator.preload`); the
 child is then the node's own process (its pid, its DDS participant, its exit
 code) from its first instruction on, and ends as one started from scratch
 would: its parameters, its environment, its output and its signals are the
