@@ -1,12 +1,13 @@
 """
-Node processes of the orchestrator: forked from the preloaded forkserver, or executed.
+Node processes of the orchestrator: forked from the preloaded fork server, or executed.
 
 :class:`~flexarm_ros.orchestrator.processes.NodeProcess` forks a node of the
-package from Python's forkserver (which has imported the nodes and numba)
-unless told not to (``fork=False``, ``FLEXARM_NODE_FORK=0``, another
-interpreter). Either way the node is a process of its own: its session, its
-environment, its output in the orchestrator's pipe, its exit code (negative
-for a signal), and it ends when the orchestrator dies.
+package from the fork server (:mod:`flexarm_ros.forkserver`, which has
+imported numba and the numeric core) unless told not to (``fork=False``,
+``FLEXARM_NODE_FORK=0``, another interpreter). Either way the node is a
+process of its own: its session, its environment, its output in the
+orchestrator's pipe, its exit code (negative for a signal), and it ends
+when the orchestrator dies.
 """
 
 import os
@@ -22,6 +23,7 @@ from flexarm_ros.orchestrator import forked
 from flexarm_ros.orchestrator.processes import describe_exit, NodeProcess
 
 isolate_dds()
+LINUX_FORK = sys.platform.startswith('linux') and os.environ.get(forked.FORK_ENV) != '0'
 LINUX = pytest.mark.skipif(not sys.platform.startswith('linux'),
                            reason='the forkserver start and the parent-death signal are Linux')
 
@@ -53,7 +55,9 @@ def test_what_is_forked():
 
 def test_fork_can_be_turned_off(monkeypatch):
     monkeypatch.setenv(forked.FORK_ENV, '0')
-    assert forked.fork_context() is None
+    assert not forked.forkable(_command('plant'))
+    proc = NodeProcess('monitor', _command('monitor'), _env())
+    assert proc.fork  # asked for, but turned off: executed
 
 
 @LINUX
@@ -85,8 +89,7 @@ def test_a_node_that_fails_exits_1_and_says_why(fork):
     proc = NodeProcess('monitor', _command('monitor', '-p', 'monitor.dwell:=-1.0'), _env(),
                        fork=fork).start()
     try:
-        forkserver = forked.fork_context() is not None
-        assert isinstance(proc.popen, forked.ForkedPopen) == (fork and forkserver)
+        assert isinstance(proc.popen, forked.ForkedPopen) == (fork and LINUX_FORK)
         assert proc.wait(90.0) == 1
         assert proc.died  # not asked for
     finally:
@@ -111,7 +114,7 @@ def test_a_killed_forked_node_reports_the_signal():
 
 @LINUX
 def test_forked_nodes_end_with_the_orchestrator(tmp_path):
-    """SIGKILL the orchestrator: its forkserver ends, and the node with it (parent death)."""
+    """SIGKILL the orchestrator: its fork server ends, and the node with it (parent death)."""
     script = textwrap.dedent(f"""
         import os, signal, sys, time
         from flexarm_ros.orchestrator.processes import NodeProcess
@@ -124,7 +127,7 @@ def test_forked_nodes_end_with_the_orchestrator(tmp_path):
         print('ready', flush=True)
         os.kill(os.getpid(), signal.SIGKILL)
     """)
-    # into files, not pipes: a forkserver that outlived the orchestrator would hold them open
+    # into files, not pipes: a fork server that outlived the orchestrator would hold them open
     out, err = tmp_path / 'stdout', tmp_path / 'stderr'
     with open(out, 'w', encoding='utf-8') as stdout, open(err, 'w', encoding='utf-8') as stderr:
         code = subprocess.run([sys.executable, '-c', script], stdout=stdout, stderr=stderr,
@@ -137,3 +140,21 @@ def test_forked_nodes_end_with_the_orchestrator(tmp_path):
     finally:
         if not _gone(int(pid)):
             os.kill(int(pid), signal.SIGKILL)
+
+
+def test_a_fork_that_fails_executes_the_node(monkeypatch):
+    """A fork server that cannot fork (it died, say): the node is executed, and that is said."""
+    def refuse(self, *args, **kwargs):
+        raise OSError('the fork server ended')
+    monkeypatch.setattr(forked.ForkedPopen, '__init__', refuse)
+    proc = NodeProcess('monitor', _command('monitor', '-p', 'monitor.dwell:=-1.0'), _env())
+    proc.start()
+    try:
+        assert isinstance(proc.popen, subprocess.Popen)
+        assert proc.wait(90.0) == 1
+    finally:
+        if proc.running:
+            proc.kill()
+    proc.join_output(5.0)
+    assert proc.lines[0] == 'the fork server ended: executing the node instead'
+    assert 'monitor.dwell' in proc.tail(40)

@@ -10,9 +10,9 @@ simulator. The parts, each a module to read on its own:
   parameters come from), their parameters, command lines and environment;
 - :mod:`~flexarm_ros.orchestrator.processes`: process supervision
   (:class:`NodeProcess`, :func:`stop_processes`, the parent-death signal);
-- :mod:`~flexarm_ros.orchestrator.forked`: node processes forked from
-  Python's forkserver, which has imported numba and the numeric core once
-  (:mod:`~flexarm_ros.orchestrator.preload`), instead of started from scratch;
+- :mod:`~flexarm_ros.orchestrator.forked`: node processes forked from a
+  fork server (:mod:`flexarm_ros.forkserver`), which has imported numba and
+  the numeric core once, instead of started from scratch;
 - :mod:`~flexarm_ros.orchestrator.spin`: the orchestrator's context,
   executor (:data:`EXECUTORS`) and spin thread;
 - :mod:`~flexarm_ros.orchestrator.collection`: the :class:`Collector` node

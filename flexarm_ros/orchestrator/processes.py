@@ -18,7 +18,7 @@ import sys
 import threading
 import time
 
-from flexarm_ros.orchestrator.forked import fork_context, forkable, ForkedPopen
+from flexarm_ros.orchestrator.forked import forkable, ForkedPopen
 from flexarm_ros.orchestrator.graph import OrchestratorError
 
 __all__ = ['NodeProcess', 'describe_exit', 'stop_processes']
@@ -77,7 +77,7 @@ class NodeProcess:
     niceness : int
         Added to the child's niceness (after the parent-death signal is set).
     fork : bool
-        Fork a node of this package from the preloaded forkserver
+        Fork a node of this package from the preloaded fork server
         (:mod:`~flexarm_ros.orchestrator.forked`) rather than execute
         ``command``, where there is one (Linux) and ``command`` runs this
         interpreter.
@@ -102,18 +102,8 @@ class NodeProcess:
         if self.running:
             raise OrchestratorError(f'{self.name}: already running (pid {self.popen.pid})')
         self.expected_exit = False
-        ctx = fork_context() if self.fork and forkable(self.command) else None
-        if ctx is not None:
-            read_fd, write_fd = os.pipe()
-            try:
-                self.popen = ForkedPopen(ctx, self.command, self.env, write_fd, self.niceness)
-            except BaseException:
-                os.close(read_fd)
-                raise
-            finally:
-                os.close(write_fd)
-            stream = os.fdopen(read_fd, 'rb')
-        else:
+        stream = self._fork() if self.fork and forkable(self.command) else None
+        if stream is None:
             kwargs = {}
             if sys.platform.startswith('linux'):
                 kwargs['preexec_fn'] = _child_setup(self.niceness)
@@ -127,17 +117,32 @@ class NodeProcess:
         self._reader.start()
         return self
 
+    def _fork(self):
+        """Fork the node from the fork server; return its output stream, None if it failed."""
+        read_fd, write_fd = os.pipe()
+        try:
+            self.popen = ForkedPopen(self.command, self.env, write_fd, self.niceness)
+        except OSError as exc:
+            os.close(read_fd)
+            self._forward(f'{exc}: executing the node instead')
+            return None
+        finally:
+            os.close(write_fd)
+        return os.fdopen(read_fd, 'rb')
+
+    def _forward(self, line):
+        self.lines.append(line)
+        out = self.output
+        if out is not None:
+            try:
+                out.write(f'[{self.name}] {line}\n')
+                out.flush()
+            except (OSError, ValueError):
+                pass
+
     def _read(self, stream):
         for raw in iter(stream.readline, b''):
-            line = raw.decode('utf-8', 'replace').rstrip('\n')
-            self.lines.append(line)
-            out = self.output
-            if out is not None:
-                try:
-                    out.write(f'[{self.name}] {line}\n')
-                    out.flush()
-                except (OSError, ValueError):
-                    pass
+            self._forward(raw.decode('utf-8', 'replace').rstrip('\n'))
         stream.close()
 
     @property
