@@ -12,7 +12,11 @@ idle core-seconds. Usage::
     PYTHONPATH=bench python -m pytest -q -n 3 --dist loadfile -p pytest_cpu test
 
 The figures of a file include its module fixtures (counted in its first and
-last tests) and the warm-up wait of its first test.
+last tests) and the warm-up wait of its first test. Node processes that
+``flexarm-run`` forks from its fork server (:mod:`flexarm_ros.forkserver`)
+are the server's children, not the test's: their CPU is not counted here
+(the idle core-seconds still account for the machine as a whole; run with
+``FLEXARM_NODE_FORK=0`` to count every node).
 """
 
 import collections

@@ -24,8 +24,8 @@ from flexarm_ros.orchestrator.processes import describe_exit, NodeProcess
 
 isolate_dds()
 LINUX_FORK = sys.platform.startswith('linux') and os.environ.get(forked.FORK_ENV) != '0'
-LINUX = pytest.mark.skipif(not sys.platform.startswith('linux'),
-                           reason='the forkserver start and the parent-death signal are Linux')
+LINUX = pytest.mark.skipif(not LINUX_FORK, reason='forking the nodes is Linux only, and '
+                           f'{forked.FORK_ENV}=0 turns it off')
 
 
 def _command(name, *ros_args):
@@ -142,6 +142,7 @@ def test_forked_nodes_end_with_the_orchestrator(tmp_path):
             os.kill(int(pid), signal.SIGKILL)
 
 
+@LINUX
 def test_a_fork_that_fails_executes_the_node(monkeypatch):
     """A fork server that cannot fork (it died, say): the node is executed, and that is said."""
     def refuse(self, *args, **kwargs):
