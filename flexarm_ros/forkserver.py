@@ -29,12 +29,24 @@ import socket
 import sys
 import threading
 
-__all__ = ['NODE_PACKAGE', 'PACKET', 'preload', 'send', 'serve']
+from flexarm_ros.nodes import signals
+
+__all__ = ['NODE_PACKAGE', 'PACKET', 'SERVER_ENV_PREFIXES', 'preload', 'send', 'serve']
+
+#: Environment variables read when the interpreter starts or the server preloads
+#: (``PYTHONPATH``, ``LD_PRELOAD``, ``NUMBA_CACHE_DIR``, BLAS thread counts...): a
+#: forked node has the server's, so a node whose environment differs in one of them
+#: is executed instead (``PYTHONUNBUFFERED`` excepted: the child sets line buffering).
+SERVER_ENV_PREFIXES = ('PYTHON', 'LD_', 'NUMBA_', 'OPENBLAS_', 'OMP_', 'MKL_')
 
 #: Package whose modules the server forks (``flexarm_ros.nodes.<name>``).
 NODE_PACKAGE = 'flexarm_ros.nodes.'
-#: Largest message [bytes] (a request carries the node's environment).
-PACKET = 1 << 20
+#: Largest message [bytes] received (a request carries the node's environment). An
+#: AF_UNIX SEQPACKET message is limited by the socket's send buffer (about 208 kB
+#: here): a larger request fails to send, and the node is executed instead.
+PACKET = 1 << 18
+#: Held from before a fork until the child has installed the node's handler.
+_HELD = {signal.SIGINT, signal.SIGTERM}
 _PR_SET_NAME = 15
 _PR_SET_PDEATHSIG = 1
 
@@ -62,14 +74,16 @@ def preload():
     cpu_target.typing_context.refresh()
 
 
-def _child_main(request, output_fd):
+def _child_main(request, output_fd, server_pid):
     """In the forked child: set the process up as an executed node's, run the node, exit."""
     code = 1
     try:
-        from flexarm_ros.nodes import entry, signals
+        from flexarm_ros.nodes import entry
         name = request['module'][len(NODE_PACKAGE):]
         os.setsid()
         _prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        if os.getppid() != server_pid:  # the server ended before the signal was set
+            os._exit(0)
         _prctl(_PR_SET_NAME, name.encode()[:15])
         if request.get('niceness'):
             try:
@@ -87,25 +101,34 @@ def _child_main(request, output_fd):
         os.environ.clear()
         os.environ.update(request['env'])
         sys.argv = [request['module'], *request['args']]
-        signals._state.update(phase=None, received=None)  # as at a fresh start
         code = entry.run_node(name, sys.argv)
-        # as the interpreter's exit would: the threads that are not daemons, then atexit
-        for thread in threading.enumerate():
-            if thread is not threading.main_thread() and not thread.daemon:
-                thread.join()
+        # as the interpreter's exit does: the threads that are not daemons, then atexit
+        shutdown = getattr(threading, '_shutdown', None)
+        if shutdown is not None:
+            shutdown()
         atexit._run_exitfuncs()
     except SystemExit as exc:
-        code = exc.code if isinstance(exc.code, int) else 1
+        code = 0 if exc.code is None else exc.code if isinstance(exc.code, int) else 1
     except BaseException:  # noqa: B902 -- reported, and the child must not return to the loop
         import traceback
         traceback.print_exc()
     finally:
-        for stream in (sys.stdout, sys.stderr):
-            try:
-                stream.flush()
-            except (OSError, ValueError):
-                pass
-        os._exit(code or 0)
+        try:
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except (OSError, ValueError):
+                    pass
+            ctypes.CDLL(None).fflush(None)  # C stdio too (rcutils may log to a buffered stdout)
+        finally:
+            os._exit(code if isinstance(code, int) else 1)
+
+
+def _serial(data):
+    try:
+        return json.loads(data).get('serial')
+    except (ValueError, AttributeError):
+        return None
 
 
 def send(sock, message, fds=()):
@@ -127,6 +150,7 @@ def serve(sock):
     signal.signal(signal.SIGCHLD, lambda *_: None)  # wakes the selector
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the orchestrator stops its nodes itself
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+    server_pid = os.getpid()
     children = set()
     with selectors.DefaultSelector() as selector:
         selector.register(sock, selectors.EVENT_READ)
@@ -150,24 +174,38 @@ def serve(sock):
                     if len(fds) != 1 or not str(request.get('module', '')).startswith(
                             NODE_PACKAGE):
                         raise ValueError('a node module and one output file descriptor')
-                    pid = os.fork()
+                    # SIGINT and SIGTERM held from before the fork until the child has the
+                    # node's handler (flexarm_ros.nodes.signals): a signal sent as soon as
+                    # the pid is known is pending, not ignored nor taken by the server's
+                    signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+                    try:
+                        pid = os.fork()
+                    except OSError:
+                        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
+                        raise
+                    if pid:
+                        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
                 except (OSError, ValueError) as exc:
                     for fd in fds:
                         os.close(fd)
-                    send(sock, {'error': str(exc)})
+                    send(sock, {'serial': _serial(data), 'error': str(exc)})
                     continue
                 if pid == 0:
-                    signal.set_wakeup_fd(-1)
-                    selector.close()
-                    for fd in (sock.detach(), wake_r, wake_w):
-                        os.close(fd)
-                    for sig in (signal.SIGCHLD, signal.SIGINT, signal.SIGTERM):
-                        signal.signal(sig, signal.SIG_DFL)
-                    signal.signal(signal.SIGINT, signal.default_int_handler)
-                    _child_main(request, fds[0])
+                    try:  # never back into the loop: _child_main ends with os._exit
+                        signal.set_wakeup_fd(-1)
+                        selector.close()
+                        for fd in (sock.detach(), wake_r, wake_w):
+                            os.close(fd)
+                        signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+                        signals._state.update(phase=None, received=None)  # a fresh start's
+                        signals.install()
+                        signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
+                        _child_main(request, fds[0], server_pid)
+                    finally:
+                        os._exit(1)
                 os.close(fds[0])
                 children.add(pid)
-                send(sock, {'pid': pid})
+                send(sock, {'serial': request.get('serial'), 'pid': pid})
 
 
 def _reap(sock, children):

@@ -39,11 +39,10 @@ def _env(**extra):
 
 def _gone(pid):
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        with open(f'/proc/{pid}/stat', encoding='utf-8') as stream:
+            return stream.read().rsplit(')', 1)[1].split()[0] in 'ZX'
+    except FileNotFoundError:
         return True
-    with open(f'/proc/{pid}/stat', encoding='utf-8') as stream:
-        return stream.read().split(')')[1].split()[0] == 'Z'
 
 
 def test_what_is_forked():
@@ -62,9 +61,13 @@ def test_fork_can_be_turned_off(monkeypatch):
 
 @LINUX
 def test_a_forked_node_is_a_process_of_its_own():
-    # the environment given is the node's: rcutils reads its output format at rclpy.init
+    # the environment given is the node's: rcutils reads its output format at rclpy.init.
+    # On rclpy's SingleThreadedExecutor: the EventsExecutor (the default) was seen to abort
+    # once at its destruction after SIGINT ("Destroying callback manager with callbacks
+    # remaining", the family of rclpy issue 1644), which is not what this test is about
     proc = NodeProcess('injector', _command('injector'),
-                       _env(RCUTILS_CONSOLE_OUTPUT_FORMAT='forked-env {name}: {message}'))
+                       _env(RCUTILS_CONSOLE_OUTPUT_FORMAT='forked-env {name}: {message}',
+                            FLEXARM_EXECUTOR='single'))
     proc.start()
     try:
         assert isinstance(proc.popen, forked.ForkedPopen)
@@ -159,3 +162,35 @@ def test_a_fork_that_fails_executes_the_node(monkeypatch):
     proc.join_output(5.0)
     assert proc.lines[0] == 'the fork server ended: executing the node instead'
     assert 'monitor.dwell' in proc.tail(40)
+
+
+@LINUX
+def test_a_signal_sent_as_soon_as_the_node_is_forked_ends_it_with_0():
+    """SIGINT and SIGTERM are held across the fork until the node's handler is in."""
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT):
+        proc = NodeProcess('injector', _command('injector'), _env()).start()
+        try:
+            assert isinstance(proc.popen, forked.ForkedPopen)
+            proc.send(sig)
+            assert proc.wait(30.0) == 0, proc.tail(20)
+        finally:
+            if proc.running:
+                proc.kill()
+        proc.join_output(5.0)
+        assert 'Traceback' not in proc.tail(40), proc.tail(40)
+
+
+@LINUX
+def test_a_node_whose_interpreter_settings_differ_is_executed():
+    """What the interpreter or the preload read at start (PYTHONPATH, NUMBA_*) is the server's."""
+    proc = NodeProcess('monitor', _command('monitor', '-p', 'monitor.dwell:=-1.0'),
+                       _env(NUMBA_CACHE_DIR=os.environ.get('NUMBA_CACHE_DIR', '') + '-other'))
+    proc.start()
+    try:
+        assert isinstance(proc.popen, subprocess.Popen)
+        assert proc.wait(90.0) == 1
+    finally:
+        if proc.running:
+            proc.kill()
+    assert proc.lines[0] == ('the environment differs from the fork server in NUMBA_CACHE_DIR: '
+                             'executing the node instead')

@@ -36,8 +36,9 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 
-from flexarm_ros.forkserver import NODE_PACKAGE, PACKET, send
+from flexarm_ros.forkserver import NODE_PACKAGE, PACKET, send, SERVER_ENV_PREFIXES
 
 __all__ = ['FORK_ENV', 'ForkedPopen', 'forkable', 'start_forkserver']
 
@@ -58,80 +59,139 @@ class _Server:
 
     def __init__(self):
         self.sock, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        #: The environment the server starts with (what its children get of it).
+        self.environ = dict(os.environ)
         try:
             # its own session (a Ctrl-C at the terminal is the orchestrator's to act on);
             # it ends when its end of the socket closes: when this process ends, however
             self.process = subprocess.Popen(
                 [sys.executable, '-m', 'flexarm_ros.forkserver', str(theirs.fileno())],
                 pass_fds=[theirs.fileno()], stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL, start_new_session=True)
+                stdout=subprocess.DEVNULL, start_new_session=True, env=self.environ)
         finally:
             theirs.close()
         self.lock = threading.Lock()  # one request at a time
         self.changed = threading.Condition()
-        self.answers = []
-        self.codes = {}
+        self.serial = 0
+        self.answers = {}  # {serial: answer} of the requests waited for
+        self.abandoned = set()  # serials whose request stopped waiting (timeout, interrupt)
+        self.live = {}  # {pid: record} of the children running (a pid may be reused later)
         self.closed = False
         self.reader = threading.Thread(target=self._read, name='flexarm-forkserver',
                                        daemon=True)
         self.reader.start()
 
     def _read(self):
-        while True:
-            try:
+        try:
+            while True:
                 data = self.sock.recv(PACKET)
-            except OSError:
-                data = b''
-            with self.changed:
                 if not data:
-                    self.closed = True
-                    self.changed.notify_all()
                     return
-                message = json.loads(data)
-                if 'exit' in message:
-                    self.codes[message['exit']] = message['code']
-                else:
-                    self.answers.append(message)
+                self._take(json.loads(data))
+        except (OSError, ValueError):
+            pass
+        finally:
+            with self.changed:
+                self.closed = True
                 self.changed.notify_all()
+
+    def _take(self, message):
+        with self.changed:
+            if 'exit' in message:
+                # a pid's exit always comes before the answer that could reuse the pid
+                record = self.live.pop(message['exit'], None)
+                if record is not None:
+                    record['code'] = message['code']
+            else:
+                serial = message.get('serial')
+                if 'pid' in message:
+                    message['code'] = None
+                    self.live[message['pid']] = message
+                if serial in self.abandoned:  # nobody waits for this node: end it
+                    self.abandoned.discard(serial)
+                    if 'pid' in message:
+                        _kill(message['pid'], signal.SIGTERM)
+                else:
+                    self.answers[serial] = message
+            self.changed.notify_all()
 
     @property
     def alive(self):
         return not self.closed and self.process.poll() is None
 
+    def close(self):
+        """Close the socket: the server ends, and its children get their parent-death signal."""
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self.sock.close()
+
     def fork(self, module, args, env, output_fd, niceness, timeout=60.0):
-        """Have the server fork the node; return its pid."""
-        request = {'module': module, 'args': list(args), 'env': dict(env),
-                   'niceness': int(niceness)}
+        """Have the server fork the node; return its record (``pid``, ``code``)."""
+        differ = sorted(k for k in set(env) | set(self.environ)
+                        if k.startswith(SERVER_ENV_PREFIXES) and k != 'PYTHONUNBUFFERED'
+                        and env.get(k) != self.environ.get(k))
+        if differ:
+            raise OSError('the environment differs from the fork server in '
+                          + ', '.join(differ))
         with self.lock:
+            self.serial += 1
+            serial = self.serial
+            request = {'serial': serial, 'module': module, 'args': list(args),
+                       'env': dict(env), 'niceness': int(niceness)}
             send(self.sock, request, [output_fd])
-            with self.changed:
-                if not self.changed.wait_for(lambda: self.answers or self.closed, timeout):
-                    raise OSError(f'the fork server did not answer within {timeout} s')
-                if not self.answers:
-                    raise OSError('the fork server ended')
-                answer = self.answers.pop(0)
+            answer = None
+            try:
+                with self.changed:
+                    self.changed.wait_for(lambda: serial in self.answers or self.closed,
+                                          timeout)
+                    answer = self.answers.pop(serial, None)
+            finally:
+                if answer is None:  # a timeout, the server's end or an interrupt
+                    with self.changed:
+                        late = self.answers.pop(serial, None)
+                        if late is None:
+                            self.abandoned.add(serial)  # the reader ends it when it comes
+                        elif 'pid' in late:
+                            _kill(late['pid'], signal.SIGTERM)
+        if answer is None:
+            raise OSError('the fork server ended' if self.closed else
+                          f'the fork server did not answer within {timeout} s')
         if 'error' in answer:
             raise OSError(f'the fork server could not start {module}: {answer["error"]}')
-        return answer['pid']
+        return answer
 
-    def wait(self, pid, timeout):
-        """Wait up to ``timeout`` s (None: for ever) for ``pid``'s exit code; None if not yet."""
+    def wait(self, record, timeout):
+        """Wait up to ``timeout`` s (None: for ever) for the child's exit code; None if not yet."""
         with self.changed:
-            self.changed.wait_for(lambda: pid in self.codes or self.closed, timeout)
-            if pid in self.codes or not self.closed:
-                return self.codes.get(pid)
-        # the server died: the child ends by its parent-death signal (nobody reports it)
-        return -signal.SIGTERM if _gone(pid) else None
+            self.changed.wait_for(lambda: record['code'] is not None or self.closed, timeout)
+            if record['code'] is not None or not self.closed:
+                return record['code']
+        # the server died: the child ends by its parent-death signal, and nobody reports it
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not _gone(record['pid']):
+            if deadline is not None and time.monotonic() >= deadline:
+                return None
+            time.sleep(0.05)
+        record['code'] = -signal.SIGTERM
+        return record['code']
+
+
+def _kill(pid, sig):
+    try:
+        os.kill(pid, sig)
+    except ProcessLookupError:
+        pass
 
 
 def _gone(pid):
+    """Whether ``pid`` has ended (a zombie nobody reaps counts as ended)."""
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        with open(f'/proc/{pid}/stat', encoding='utf-8') as stream:
+            return stream.read().rsplit(')', 1)[1].split()[0] in 'ZX'
+    except (OSError, IndexError):
         return True
-    except PermissionError:
-        return False
-    return False
 
 
 _SERVER = {'server': None}
@@ -142,6 +202,8 @@ def _server():
     with _SERVER_LOCK:
         server = _SERVER['server']
         if server is None or not server.alive:
+            if server is not None:
+                server.close()
             server = _SERVER['server'] = _Server()
         return server
 
@@ -177,20 +239,21 @@ class ForkedPopen:
 
     def __init__(self, command, env, output_fd, niceness=0):
         self._server = _server()
-        self.pid = self._server.fork(command[2], command[3:], env, output_fd, niceness)
+        self._record = self._server.fork(command[2], command[3:], env, output_fd, niceness)
+        self.pid = self._record['pid']
         self.args = list(command)
         self.returncode = None
 
     def poll(self):
         """Return the exit code (negative: the signal), None while the node runs."""
         if self.returncode is None:
-            self.returncode = self._server.wait(self.pid, 0)
+            self.returncode = self._server.wait(self._record, 0)
         return self.returncode
 
     def wait(self, timeout=None):
         """Wait for the exit; raise ``subprocess.TimeoutExpired`` after ``timeout`` s."""
         if self.returncode is None:
-            self.returncode = self._server.wait(self.pid, timeout)
+            self.returncode = self._server.wait(self._record, timeout)
         if self.returncode is None:
             raise subprocess.TimeoutExpired(self.args, timeout)
         return self.returncode
@@ -198,10 +261,7 @@ class ForkedPopen:
     def send_signal(self, sig):
         """Send ``sig`` unless the node has exited (its pid may be another's by then)."""
         if self.poll() is None:
-            try:
-                os.kill(self.pid, sig)
-            except ProcessLookupError:
-                pass
+            _kill(self.pid, sig)
 
     def kill(self):
         """Send SIGKILL."""
