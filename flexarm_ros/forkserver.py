@@ -31,7 +31,8 @@ import threading
 
 from flexarm_ros.nodes import signals
 
-__all__ = ['NODE_PACKAGE', 'PACKET', 'SERVER_ENV_PREFIXES', 'preload', 'send', 'serve']
+__all__ = ['NODE_PACKAGE', 'PACKET', 'SERVER_ENV_PREFIXES', 'preload', 'send', 'serve',
+           'setup_node_process']
 
 #: Environment variables read when the interpreter starts or the server preloads
 #: (``PYTHONPATH``, ``LD_PRELOAD``, ``NUMBA_CACHE_DIR``, BLAS thread counts...): a
@@ -58,6 +59,22 @@ def _prctl(option, value):
         pass
 
 
+def setup_node_process(niceness=0):
+    """
+    In a node's process: SIGTERM when its parent dies (Linux), then ``niceness`` added.
+
+    The ``preexec_fn`` of an executed node (through
+    :class:`~flexarm_ros.orchestrator.processes.NodeProcess`) and the first step
+    of a forked one; a no-op elsewhere than Linux.
+    """
+    _prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if niceness:
+        try:
+            os.nice(niceness)
+        except OSError:
+            pass
+
+
 def preload():
     """
     Import numpy, numba and the numeric core, and set up numba's compiler target.
@@ -81,15 +98,10 @@ def _child_main(request, output_fd, server_pid):
         from flexarm_ros.nodes import entry
         name = request['module'][len(NODE_PACKAGE):]
         os.setsid()
-        _prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+        setup_node_process(request.get('niceness', 0))
         if os.getppid() != server_pid:  # the server ended before the signal was set
             os._exit(0)
         _prctl(_PR_SET_NAME, name.encode()[:15])
-        if request.get('niceness'):
-            try:
-                os.nice(request['niceness'])
-            except OSError:
-                pass
         devnull = os.open(os.devnull, os.O_RDONLY)
         os.dup2(devnull, 0)
         os.close(devnull)

@@ -145,13 +145,9 @@ def test_forked_nodes_end_with_the_orchestrator(tmp_path):
             os.kill(int(pid), signal.SIGKILL)
 
 
-@LINUX
-def test_a_fork_that_fails_executes_the_node(monkeypatch):
-    """A fork server that cannot fork (it died, say): the node is executed, and that is said."""
-    def refuse(self, *args, **kwargs):
-        raise OSError('the fork server ended')
-    monkeypatch.setattr(forked.ForkedPopen, '__init__', refuse)
-    proc = NodeProcess('monitor', _command('monitor', '-p', 'monitor.dwell:=-1.0'), _env())
+def _executed_monitor_that_fails(env):
+    """Start a monitor with an invalid dwell in ``env``; assert it was executed and exited 1."""
+    proc = NodeProcess('monitor', _command('monitor', '-p', 'monitor.dwell:=-1.0'), env)
     proc.start()
     try:
         assert isinstance(proc.popen, subprocess.Popen)
@@ -160,6 +156,16 @@ def test_a_fork_that_fails_executes_the_node(monkeypatch):
         if proc.running:
             proc.kill()
     proc.join_output(5.0)
+    return proc
+
+
+@LINUX
+def test_a_fork_that_fails_executes_the_node(monkeypatch):
+    """A fork server that cannot fork (it died, say): the node is executed, and that is said."""
+    def refuse(self, *args, **kwargs):
+        raise OSError('the fork server ended')
+    monkeypatch.setattr(forked.ForkedPopen, '__init__', refuse)
+    proc = _executed_monitor_that_fails(_env())
     assert proc.lines[0] == 'the fork server ended: executing the node instead'
     assert 'monitor.dwell' in proc.tail(40)
 
@@ -183,14 +189,7 @@ def test_a_signal_sent_as_soon_as_the_node_is_forked_ends_it_with_0():
 @LINUX
 def test_a_node_whose_interpreter_settings_differ_is_executed():
     """What the interpreter or the preload read at start (PYTHONPATH, NUMBA_*) is the server's."""
-    proc = NodeProcess('monitor', _command('monitor', '-p', 'monitor.dwell:=-1.0'),
-                       _env(NUMBA_CACHE_DIR=os.environ.get('NUMBA_CACHE_DIR', '') + '-other'))
-    proc.start()
-    try:
-        assert isinstance(proc.popen, subprocess.Popen)
-        assert proc.wait(90.0) == 1
-    finally:
-        if proc.running:
-            proc.kill()
+    proc = _executed_monitor_that_fails(
+        _env(NUMBA_CACHE_DIR=os.environ.get('NUMBA_CACHE_DIR', '') + '-other'))
     assert proc.lines[0] == ('the environment differs from the fork server in NUMBA_CACHE_DIR: '
                              'executing the node instead')

@@ -242,21 +242,22 @@ class ForkedPopen:
         self._record = self._server.fork(command[2], command[3:], env, output_fd, niceness)
         self.pid = self._record['pid']
         self.args = list(command)
-        self.returncode = None
+
+    @property
+    def returncode(self):
+        """The exit code once known (negative: the signal), else None."""
+        return self._record['code']
 
     def poll(self):
         """Return the exit code (negative: the signal), None while the node runs."""
-        if self.returncode is None:
-            self.returncode = self._server.wait(self._record, 0)
-        return self.returncode
+        return self._server.wait(self._record, 0)
 
     def wait(self, timeout=None):
         """Wait for the exit; raise ``subprocess.TimeoutExpired`` after ``timeout`` s."""
-        if self.returncode is None:
-            self.returncode = self._server.wait(self._record, timeout)
-        if self.returncode is None:
+        code = self._server.wait(self._record, timeout)
+        if code is None:
             raise subprocess.TimeoutExpired(self.args, timeout)
-        return self.returncode
+        return code
 
     def send_signal(self, sig):
         """Send ``sig`` unless the node has exited (its pid may be another's by then)."""

@@ -4,13 +4,14 @@ Process supervision: node processes, their output, their stop.
 A :class:`NodeProcess` is one node as a child process in its own session,
 its output read by a thread, kept (the last lines, for error reports) and
 forwarded prefixed with ``[name]``. On Linux the child gets SIGTERM when the
-orchestrator dies (``prctl(PR_SET_PDEATHSIG)`` through ctypes), then its
-niceness. :func:`stop_processes` stops a group: SIGINT, wait; SIGTERM, wait;
+orchestrator dies (``prctl(PR_SET_PDEATHSIG)``), then its niceness
+(:func:`flexarm_ros.forkserver.setup_node_process`, shared with forked
+nodes). :func:`stop_processes` stops a group: SIGINT, wait; SIGTERM, wait;
 then SIGKILL.
 """
 
 import collections
-import ctypes
+import functools
 import os
 import signal
 import subprocess
@@ -18,33 +19,21 @@ import sys
 import threading
 import time
 
+from flexarm_ros.forkserver import setup_node_process
 from flexarm_ros.orchestrator.forked import forkable, ForkedPopen
 from flexarm_ros.orchestrator.graph import OrchestratorError
 
-__all__ = ['NodeProcess', 'describe_exit', 'stop_processes']
-
-_PR_SET_PDEATHSIG = 1
+__all__ = ['NodeProcess', 'describe_exit', 'stop_processes', 'write_prefixed']
 
 
-def _die_with_parent():
-    """In the child: get SIGTERM when the orchestrator dies (Linux); no-op elsewhere."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
-    except (OSError, AttributeError):
-        pass
-
-
-def _child_setup(niceness):
-    """Return the ``preexec_fn`` of a node process: parent-death signal, then niceness."""
-    def setup():
-        _die_with_parent()
-        if niceness:
-            try:
-                os.nice(niceness)
-            except OSError:
-                pass
-    return setup
+def write_prefixed(out, prefix, line):
+    """Write ``[prefix] line`` to ``out`` (None: nowhere) and flush; skip a closed ``out``."""
+    if out is not None:
+        try:
+            out.write(f'[{prefix}] {line}\n')
+            out.flush()
+        except (OSError, ValueError):
+            pass
 
 
 def describe_exit(code):
@@ -106,7 +95,7 @@ class NodeProcess:
         if stream is None:
             kwargs = {}
             if sys.platform.startswith('linux'):
-                kwargs['preexec_fn'] = _child_setup(self.niceness)
+                kwargs['preexec_fn'] = functools.partial(setup_node_process, self.niceness)
             self.popen = subprocess.Popen(
                 self.command, env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                 stderr=subprocess.STDOUT, start_new_session=True, **kwargs)
@@ -132,13 +121,7 @@ class NodeProcess:
 
     def _forward(self, line):
         self.lines.append(line)
-        out = self.output
-        if out is not None:
-            try:
-                out.write(f'[{self.name}] {line}\n')
-                out.flush()
-            except (OSError, ValueError):
-                pass
+        write_prefixed(self.output, self.name, line)
 
     def _read(self, stream):
         for raw in iter(stream.readline, b''):

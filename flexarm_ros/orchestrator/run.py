@@ -43,7 +43,8 @@ from flexarm_ros.orchestrator.graph import (
     graph_node_names, NICENESS, node_command, normalize_namespace, OrchestratorError,
     RECORDER, ros_environment, run_parameters)
 from flexarm_ros.orchestrator.options import default_timeout, RunOptions, RunResult
-from flexarm_ros.orchestrator.processes import describe_exit, NodeProcess, stop_processes
+from flexarm_ros.orchestrator.processes import (
+    describe_exit, NodeProcess, stop_processes, write_prefixed)
 from flexarm_ros.orchestrator.recording import Recording
 from flexarm_ros.orchestrator.spin import Spinner
 
@@ -282,13 +283,7 @@ class GraphRun:
         return self.recording.unrecorded_topics(self.collector)
 
     def _note(self, text):
-        out = self.options.output
-        if out is not None:
-            try:
-                out.write(f'[flexarm-run] {text}\n')
-                out.flush()
-            except (OSError, ValueError):
-                pass
+        write_prefixed(self.options.output, 'flexarm-run', text)
 
     def _wait(self, condition, deadline, what):
         while not condition():
