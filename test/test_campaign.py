@@ -181,6 +181,18 @@ def test_roc_counts_and_intervals():
     assert lo < 0.5 < hi
     lo, hi = poisson_rate(0, 2.0)
     assert lo == 0.0 and hi == pytest.approx(-math.log(0.025) / 2.0, rel=1e-6)
+    # the exact (Garwood) bounds of k = 3 counts in 2 h, checked against the Poisson
+    # distribution itself: P(X >= 3; lo) = P(X <= 3; hi) = 2.5 %
+    lo, hi = poisson_rate(3, 2.0)
+
+    def cdf(k, mean):
+        return sum(math.exp(-mean) * mean ** i / math.factorial(i) for i in range(k + 1))
+    assert 1 - cdf(2, 2.0 * lo) == pytest.approx(0.025, rel=1e-9)
+    assert cdf(3, 2.0 * hi) == pytest.approx(0.025, rel=1e-9)
+    # the Wilson bounds solve |p - k/n| = z sqrt(p (1 - p) / n), z the 97.5 % normal quantile
+    z = 1.959963984540054
+    for bound in wilson(1, 2):
+        assert abs(bound - 0.5) == pytest.approx(z * math.sqrt(bound * (1 - bound) / 2))
 
 
 def _free_port():

@@ -153,6 +153,22 @@ def test_parameter_files_refuse_aliases(tmp_path):
         load_config(str(path))
 
 
+def test_parameter_files_are_read_again_when_they_change(tmp_path):
+    path = tmp_path / 'params.yaml'
+    path.write_text('/**:\n  ros__parameters: {monitor: {dwell: 1.5}}\n')
+    first = load_config(str(path))
+    first['monitor']['dwell'] = -1.0  # the caller's copy: the next read does not see it
+    assert load_config(str(path))['monitor']['dwell'] == 1.5
+    path.write_text('/**:\n  ros__parameters: {monitor: {dwell: 0.25, eta: 1}}\n')
+    assert load_config(str(path))['monitor'] == {'dwell': 0.25, 'eta': 1}
+    path.write_text('/**: [\n')
+    with pytest.raises(ParameterError, match='not valid YAML'):
+        load_config(str(path))
+    path.unlink()
+    with pytest.raises(ParameterError, match='cannot read'):
+        load_config(str(path))
+
+
 # ----------------------------------------------------------------------------
 # rosbag2 metadata.yaml with fields of the wrong type (defect 9).
 

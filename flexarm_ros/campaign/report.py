@@ -7,8 +7,11 @@ From the tables of :mod:`flexarm_ros.campaign.engine`:
   detected among the runs with an event that started after the monitor
   converged) against the false alarms per hour of nominal monitored time
   (:func:`~flexarm_ros.campaign.runs.setting_figures`), with a Wilson 95 %
-  interval on the rate (scipy's normal quantile) and the exact Poisson 95 %
-  interval on the false-alarm rate (scipy's chi-square quantiles);
+  interval on the rate (the normal quantile, ``scipy.special.ndtri``) and the
+  exact Poisson 95 % interval on the false-alarm rate (chi-square quantiles
+  through the inverse regularized gamma function, ``scipy.special.gammaincinv``,
+  as ``scipy.stats.chi2.ppf`` computes them: ``scipy.stats`` itself takes over a
+  second to import, in every process that imports this module);
 * **detection delays** per event kind and size class, at a chosen setting
   (the paper's: threshold 0.05, dwell 1.5 s);
 * the **worst runs** (missed events, longest delays, false alarms), each
@@ -22,7 +25,7 @@ import math
 import os
 
 import numpy as np
-from scipy import stats
+from scipy import special
 
 from flexarm_ros.cli.output import write_atomic
 
@@ -52,7 +55,7 @@ def wilson(k, n, level=0.95):
     """Wilson score interval of a proportion ``k / n``; (nan, nan) for n = 0."""
     if n == 0:
         return (math.nan, math.nan)
-    z = float(stats.norm.ppf(0.5 + level / 2))
+    z = float(special.ndtri(0.5 + level / 2))
     p = k / n
     den = 1 + z * z / n
     mid = (p + z * z / (2 * n)) / den
@@ -65,8 +68,9 @@ def poisson_rate(k, exposure_h, level=0.95):
     if exposure_h <= 0:
         return (math.nan, math.nan)
     a = 1 - level
-    lo = 0.0 if k == 0 else float(stats.chi2.ppf(a / 2, 2 * k)) / 2
-    hi = float(stats.chi2.ppf(1 - a / 2, 2 * k + 2)) / 2
+    # the chi-square quantile with 2k degrees of freedom, halved: gammaincinv(k, p)
+    lo = 0.0 if k == 0 else float(special.gammaincinv(k, a / 2))
+    hi = float(special.gammaincinv(k + 1, 1 - a / 2))
     return (lo / exposure_h, hi / exposure_h)
 
 

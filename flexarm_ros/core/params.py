@@ -9,8 +9,10 @@ take as their parameter argument.
 """
 
 from collections import namedtuple
+import copy
 import math
 import os
+import threading
 
 import numpy as np
 import yaml
@@ -112,6 +114,33 @@ def params_scalar(p):
     return params_record(p).view(np.recarray)[0]
 
 
+#: Parsed parameter files by path, with the (mtime, size) they were read at.
+_PARSED = {}
+_PARSED_LOCK = threading.Lock()
+
+
+def _parsed(path):
+    """
+    Return the YAML document of ``path``, parsed again only when the file changed.
+
+    Every scenario that is validated reads the defaults (the injector's fire
+    service validates each event as a scenario): parsing ``flexarm.yaml`` took
+    most of that time. The caller gets a deep copy of the document.
+    """
+    stat = os.stat(path)
+    key = os.path.abspath(path)
+    stamp = (stat.st_mtime_ns, stat.st_size)
+    with _PARSED_LOCK:
+        hit = _PARSED.get(key)
+    if hit is not None and hit[0] == stamp:
+        return hit[1]
+    with open(path, 'r', encoding='utf-8') as stream:
+        doc = safe_load(stream, source=path)
+    with _PARSED_LOCK:
+        _PARSED[key] = (stamp, doc)
+    return doc
+
+
 def load_config(path=None):
     """
     Read a Flexarm parameter file.
@@ -131,8 +160,7 @@ def load_config(path=None):
     """
     path = DEFAULT_CONFIG if path is None else path
     try:
-        with open(path, 'r', encoding='utf-8') as stream:
-            doc = safe_load(stream, source=path)
+        doc = copy.deepcopy(_parsed(path))
     except OSError as exc:
         raise ParameterError(f'cannot read parameter file {path!r}: {exc}') from exc
     except yaml.YAMLError as exc:
