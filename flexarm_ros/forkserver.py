@@ -209,7 +209,7 @@ def serve(sock):
                         for fd in (sock.detach(), wake_r, wake_w):
                             os.close(fd)
                         signal.signal(signal.SIGCHLD, signal.SIG_DFL)
-                        signals._state.update(phase=None, received=None)  # a fresh start's
+                        signals.reset()  # a fresh start's
                         signals.install()
                         signal.pthread_sigmask(signal.SIG_UNBLOCK, _HELD)
                         _child_main(request, fds[0], server_pid)

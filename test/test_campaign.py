@@ -8,6 +8,7 @@ import socket
 import subprocess
 import sys
 import time
+import warnings
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -260,7 +261,16 @@ def test_cli_runs_and_reports(tmp_path, capsys):
     spec_path = tmp_path / 'spec.yaml'
     spec_path.write_text(json.dumps(dict(SPEC, runs=2)))
     out = tmp_path / 'c'
-    assert cli.main([str(spec_path), '--out', str(out), '--workers', '1', '--quiet']) == 0
+    # port 8787 (the scheduler's default HTTP port) taken, as by another campaign
+    with socket.socket() as taken, warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter('always')
+        try:
+            taken.bind(('', 8787))
+            taken.listen()
+        except OSError:
+            pass  # taken already
+        assert cli.main([str(spec_path), '--out', str(out), '--workers', '1', '--quiet']) == 0
+    assert not [w for w in caught if '8787' in str(w.message)], [str(w.message) for w in caught]
     assert '2 runs: 2 run now' in capsys.readouterr().out
     assert cli.main(['report', str(out)]) == 0
     assert (out / 'report' / 'report.md').exists()

@@ -47,6 +47,7 @@ from flexarm_ros.nodes.common import index_from_ns, ns_from_stamp, Topics
 from flexarm_ros.orchestrator import (
     align_unstamped, check_record_path, EXECUTORS, graph_node_names, GraphRun, node_command,
     normalize_namespace, ros_environment, run_graph, RunOptions)
+from flexarm_ros.orchestrator.forked import pid_ended
 
 DOMAIN = isolate_dds()
 
@@ -544,15 +545,6 @@ class _Cli:
         return self.proc.returncode, out, ''.join(self.lines)
 
 
-def _gone(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return True
-    with open(f'/proc/{pid}/stat', encoding='utf-8') as stream:
-        return stream.read().split(')')[1].split()[0] == 'Z'  # a zombie of the reaped CLI
-
-
 @pytest.mark.slow
 def test_cli_dead_node_exits_nonzero_naming_it():
     cli = _Cli('actuator_fault', '-p', 'duration=30', '-p', 'monitor.dwell=0.5',
@@ -571,7 +563,7 @@ def test_cli_dead_node_exits_nonzero_naming_it():
     assert code == 1
     assert 'node monitor died (exit code -9 (SIGKILL))' in err
     assert 'scenario actuator_fault' in out  # the partial summary
-    wait_for(lambda: all(_gone(pid) for pid in pids.values()), 10.0, 'the other nodes to exit')
+    wait_for(lambda: all(pid_ended(pid) for pid in pids.values()), 10.0, 'the other nodes to exit')
 
 
 @pytest.mark.slow
@@ -616,7 +608,7 @@ def test_cli_ctrl_c_shuts_the_graph_down(tmp_path):
     assert 'interrupted by SIGINT' in err
     assert time.monotonic() - t0 < 30.0
     assert set(pids) >= {'plant', 'observer', 'controller', 'monitor', 'recorder'}
-    wait_for(lambda: all(_gone(pid) for pid in pids.values()), 10.0, 'the nodes to exit')
+    wait_for(lambda: all(pid_ended(pid) for pid in pids.values()), 10.0, 'the nodes to exit')
     # the recorder was stopped with the graph: a complete file (it opens without
     # allow_truncated), named in the summary.
     with open_bag(bag_path) as bag:

@@ -37,14 +37,6 @@ def _env(**extra):
     return dict(os.environ, PYTHONUNBUFFERED='1', **extra)
 
 
-def _gone(pid):
-    try:
-        with open(f'/proc/{pid}/stat', encoding='utf-8') as stream:
-            return stream.read().rsplit(')', 1)[1].split()[0] in 'ZX'
-    except FileNotFoundError:
-        return True
-
-
 def test_what_is_forked():
     assert forked.forkable(_command('plant'))
     assert not forked.forkable(['/other/python', *_command('plant')[1:]])
@@ -54,7 +46,7 @@ def test_what_is_forked():
 
 def test_fork_can_be_turned_off(monkeypatch):
     monkeypatch.setenv(forked.FORK_ENV, '0')
-    assert not forked.forkable(_command('plant'))
+    assert not forked.forking_enabled() and not forked.forkable(_command('plant'))
     proc = NodeProcess('monitor', _command('monitor'), _env())
     assert proc.fork  # asked for, but turned off: executed
 
@@ -139,9 +131,9 @@ def test_forked_nodes_end_with_the_orchestrator(tmp_path):
     pid, ready = out.read_text().split()
     assert ready == 'ready', out.read_text()
     try:
-        wait_for(lambda: _gone(int(pid)), 20.0, 'the node to end with its orchestrator')
+        wait_for(lambda: forked.pid_ended(int(pid)), 20.0, 'the node to end with its orchestrator')
     finally:
-        if not _gone(int(pid)):
+        if not forked.pid_ended(int(pid)):
             os.kill(int(pid), signal.SIGKILL)
 
 

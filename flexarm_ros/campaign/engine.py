@@ -100,8 +100,12 @@ def _client(workers, scheduler, threads_per_worker=1):
     from distributed import Client, LocalCluster
     if scheduler:
         return Client(scheduler, timeout='30s'), None
+    # No dashboard; the scheduler's HTTP server (health, metrics) on a free port: its
+    # default, 8787, made every campaign after the first on a machine warn "Port 8787 is
+    # already in use".
     cluster = LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker,
-                           processes=True, dashboard_address=None, silence_logs=40)
+                           processes=True, dashboard_address=None, silence_logs=40,
+                           scheduler_kwargs={'dashboard_address': ':0'})
     return Client(cluster), cluster
 
 

@@ -40,7 +40,7 @@ Python's default: the process ends by the signal (a shell shows 130 or 143).
 # default handler would still raise KeyboardInterrupt
 import _signal
 
-__all__ = ['Interrupted', 'begin', 'install', 'phase', 'received', 'set_phase']
+__all__ = ['Interrupted', 'begin', 'install', 'phase', 'received', 'reset', 'set_phase']
 
 
 class Interrupted(BaseException):
@@ -107,6 +107,17 @@ def install():
         return False
     _state['phase'] = 'importing'
     return True
+
+
+def reset():
+    """
+    Forget the phase and any signal received: the state of a process that has just started.
+
+    For a process forked from one that imported this module (the fork
+    server's nodes, :mod:`flexarm_ros.forkserver`); call :func:`install` next.
+    The dispositions of SIGINT and SIGTERM are the caller's to set.
+    """
+    _state.update(phase=None, received=None)
 
 
 def begin():

@@ -40,18 +40,23 @@ import time
 
 from flexarm_ros.forkserver import NODE_PACKAGE, PACKET, send, SERVER_ENV_PREFIXES
 
-__all__ = ['FORK_ENV', 'ForkedPopen', 'forkable', 'start_forkserver']
+__all__ = ['FORK_ENV', 'ForkedPopen', 'forkable', 'forking_enabled', 'pid_ended',
+           'start_forkserver']
 
 #: Environment variable: ``0`` has the orchestrator execute every node process
 #: (``python -m flexarm_ros.nodes.<name>``) instead of forking it.
 FORK_ENV = 'FLEXARM_NODE_FORK'
 
 
+def forking_enabled():
+    """Whether nodes are forked at all here: on Linux, unless ``FLEXARM_NODE_FORK=0``."""
+    return sys.platform.startswith('linux') and os.environ.get(FORK_ENV, '').strip() != '0'
+
+
 def forkable(command):
     """Whether ``command`` (``python -m flexarm_ros.nodes.<name> ...``) can be forked instead."""
-    return (sys.platform.startswith('linux') and os.environ.get(FORK_ENV, '').strip() != '0'
-            and len(command) >= 3 and command[0] == sys.executable and command[1] == '-m'
-            and command[2].startswith(NODE_PACKAGE))
+    return (forking_enabled() and len(command) >= 3 and command[0] == sys.executable
+            and command[1] == '-m' and command[2].startswith(NODE_PACKAGE))
 
 
 class _Server:
@@ -170,7 +175,7 @@ class _Server:
                 return record['code']
         # the server died: the child ends by its parent-death signal, and nobody reports it
         deadline = None if timeout is None else time.monotonic() + timeout
-        while not _gone(record['pid']):
+        while not pid_ended(record['pid']):
             if deadline is not None and time.monotonic() >= deadline:
                 return None
             time.sleep(0.05)
@@ -185,7 +190,7 @@ def _kill(pid, sig):
         pass
 
 
-def _gone(pid):
+def pid_ended(pid):
     """Whether ``pid`` has ended (a zombie nobody reaps counts as ended)."""
     try:
         with open(f'/proc/{pid}/stat', encoding='utf-8') as stream:
@@ -215,7 +220,7 @@ def start_forkserver():
     The first node forked waits for the preload (1-2 s here); started before
     the orchestrator's own setup, the preload runs beside it.
     """
-    if forkable([sys.executable, '-m', NODE_PACKAGE]):
+    if forking_enabled():
         _server()
 
 
