@@ -37,12 +37,13 @@
   <exec_depend>python3-lz4-pip</exec_depend>
   <exec_depend>python3-zstandard-pip</exec_depend>
   <!-- detector campaigns (flexarm-campaign): scipy for the report's intervals;
-       python3-scipy and python3-pydantic are rosdep keys; distributed (which
-       brings dask) and pyarrow follow the same python3-<name>-pip convention as above (not checked
+       python3-scipy and python3-pydantic are rosdep keys; distributed, dask and
+       pyarrow follow the same python3-<name>-pip convention as above (not checked
        against rosdep/python.yaml this time). -->
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-pydantic</exec_depend>
   <exec_depend>python3-distributed-pip</exec_depend>
+  <exec_depend>python3-dask-pip</exec_depend>
   <exec_depend>python3-pyarrow-pip</exec_depend>
 
   <test_depend>ament_flake8</test_depend>

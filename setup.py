@@ -33,7 +33,8 @@ install_requires = [
     # detector campaigns (flexarm-campaign): the spec's validation, the cluster, the
     # tables, the report's confidence intervals
     'pydantic>=2.6,<3',
-    'distributed>=2024.8',  # Dask distributed (brings dask)
+    'distributed>=2024.8',  # Dask distributed
+    'dask>=2024.8',  # its configuration (how the local cluster starts workers)
     'pyarrow>=15',
     'scipy>=1.11,<2',
     # the animations' frames (flexarm-plot --animate)

@@ -257,6 +257,29 @@ def test_scheduler_and_killed_worker_lose_no_run(tmp_path):
             proc.wait()
 
 
+def _worker_parent():
+    """In a worker: its parent's pid and command line."""
+    with open(f'/proc/{os.getppid()}/cmdline', 'rb') as stream:
+        return os.getppid(), stream.read().replace(b'\0', b' ').decode()
+
+
+@pytest.mark.skipif(not sys.platform.startswith('linux'), reason='reads /proc')
+def test_local_workers_are_forked_from_a_preloaded_server():
+    from flexarm_ros.campaign.engine import _client, WORKER_PRELOAD
+    parents = []
+    for _ in range(2):  # the second cluster's worker comes from the same server
+        client, cluster = _client(1, None)
+        try:
+            parents.append(client.submit(_worker_parent, pure=False).result(timeout=120))
+        finally:
+            client.close()
+            cluster.close()
+    (pid, command), (pid2, _) = parents
+    assert pid != os.getpid() and pid == pid2  # not spawned by this process: forked
+    assert 'forkserver' in command, command
+    assert 'flexarm_ros.campaign.runs' in WORKER_PRELOAD
+
+
 def test_cli_runs_and_reports(tmp_path, capsys):
     spec_path = tmp_path / 'spec.yaml'
     spec_path.write_text(json.dumps(dict(SPEC, runs=2)))

@@ -35,6 +35,7 @@ RUNTIME = {
     # detector campaigns: the spec, the cluster (Dask distributed), the tables, the intervals
     'pydantic': ('pydantic', 'python3-pydantic'),
     'distributed': ('distributed', 'python3-distributed-pip'),
+    'dask': ('dask', 'python3-dask-pip'),
     'pyarrow': ('pyarrow', 'python3-pyarrow-pip'),
     'scipy': ('scipy', 'python3-scipy'),
     # the animations' frames (Pillow also comes with matplotlib, but we import it)

@@ -95,6 +95,36 @@ class _Progress:
             self.stream.flush()
 
 
+#: Dask's setting of how a nanny starts its worker process.
+_MP_METHOD = 'distributed.worker.multiprocessing-method'
+#: What the worker processes of a local cluster import before they are forked.
+WORKER_PRELOAD = ['distributed', 'numpy', 'flexarm_ros.campaign.runs']
+
+
+def _worker_start_method():
+    """
+    Have the local cluster fork its workers from a preloaded server, where that is possible.
+
+    Dask starts a worker process with multiprocessing's ``spawn`` by default: a
+    new interpreter that imports distributed, then numba and the numeric core
+    for its first run (1.9 core-s a worker here). With ``forkserver`` (Linux,
+    macOS) one server imports :data:`WORKER_PRELOAD` once per client process and
+    forks each worker from it, so the workers of later clusters and the
+    replacements of dead ones start at once. Returns the config context to
+    make the cluster in; a method the user configured for Dask is kept.
+    """
+    import multiprocessing
+
+    import dask
+    from distributed.utils import get_mp_context
+    if (dask.config.get(_MP_METHOD) != 'spawn'
+            or 'forkserver' not in multiprocessing.get_all_start_methods()):
+        return dask.config.set({})
+    context = dask.config.set({_MP_METHOD: 'forkserver'})
+    get_mp_context().set_forkserver_preload(WORKER_PRELOAD)  # after Dask's own (its list)
+    return context
+
+
 def _client(workers, scheduler, threads_per_worker=1):
     """Make a Dask client: on ``scheduler`` if given, else on a new LocalCluster."""
     from distributed import Client, LocalCluster
@@ -103,9 +133,10 @@ def _client(workers, scheduler, threads_per_worker=1):
     # No dashboard; the scheduler's HTTP server (health, metrics) on a free port: its
     # default, 8787, made every campaign after the first on a machine warn "Port 8787 is
     # already in use".
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker,
-                           processes=True, dashboard_address=None, silence_logs=40,
-                           scheduler_kwargs={'dashboard_address': ':0'})
+    with _worker_start_method():
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker,
+                               processes=True, dashboard_address=None, silence_logs=40,
+                               scheduler_kwargs={'dashboard_address': ':0'})
     return Client(cluster), cluster
 
 
