@@ -263,14 +263,22 @@ def _worker_parent():
         return os.getppid(), stream.read().replace(b'\0', b' ').decode()
 
 
+def _worker_env(name):
+    return os.environ.get(name)
+
+
 @pytest.mark.skipif(not sys.platform.startswith('linux'), reason='reads /proc')
 def test_local_workers_are_forked_from_a_preloaded_server():
     from flexarm_ros.campaign.engine import _client, WORKER_PRELOAD
     parents = []
+    environ = dict(os.environ)
     for _ in range(2):  # the second cluster's worker comes from the same server
         client, cluster = _client(1, None)
         try:
             parents.append(client.submit(_worker_parent, pure=False).result(timeout=120))
+            # the nanny's variables are the worker's, not this process's
+            assert client.submit(_worker_env, 'OMP_NUM_THREADS', pure=False).result() == '1'
+            assert dict(os.environ) == environ
         finally:
             client.close()
             cluster.close()

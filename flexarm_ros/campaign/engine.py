@@ -111,7 +111,8 @@ def _worker_start_method():
     macOS) one server imports :data:`WORKER_PRELOAD` once per client process and
     forks each worker from it, so the workers of later clusters and the
     replacements of dead ones start at once. Returns the config context to
-    make the cluster in; a method the user configured for Dask is kept.
+    make the cluster in, and whether it forks; a method the user configured for
+    Dask is kept.
     """
     import multiprocessing
 
@@ -119,10 +120,10 @@ def _worker_start_method():
     from distributed.utils import get_mp_context
     if (dask.config.get(_MP_METHOD) != 'spawn'
             or 'forkserver' not in multiprocessing.get_all_start_methods()):
-        return dask.config.set({})
+        return dask.config.set({}), False
     context = dask.config.set({_MP_METHOD: 'forkserver'})
     get_mp_context().set_forkserver_preload(WORKER_PRELOAD)  # after Dask's own (its list)
-    return context
+    return context, True
 
 
 def _client(workers, scheduler, threads_per_worker=1):
@@ -133,10 +134,25 @@ def _client(workers, scheduler, threads_per_worker=1):
     # No dashboard; the scheduler's HTTP server (health, metrics) on a free port: its
     # default, 8787, made every campaign after the first on a machine warn "Port 8787 is
     # already in use".
-    with _worker_start_method():
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker,
-                               processes=True, dashboard_address=None, silence_logs=40,
-                               scheduler_kwargs={'dashboard_address': ':0'})
+    # A nanny writes its "pre-spawn" variables (OMP_NUM_THREADS=1, PYTHONHASHSEED, ...)
+    # into this process's environment before it starts a worker: they stayed there, in
+    # every process started here later (node processes that no longer matched the fork
+    # server's settings were executed instead). The environment is put back once the
+    # workers run. A forked worker gets them from the forkserver, which started with
+    # them, so the nannies' restarts need not write them again.
+    environ = dict(os.environ)
+    context, forks = _worker_start_method()
+    try:
+        with context:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=threads_per_worker,
+                                   processes=True, dashboard_address=None, silence_logs=40,
+                                   scheduler_kwargs={'dashboard_address': ':0'})
+    finally:
+        os.environ.clear()
+        os.environ.update(environ)
+    if forks:
+        for nanny in cluster.workers.values():
+            nanny.pre_spawn_env = {}
     return Client(cluster), cluster
 
 
