@@ -147,7 +147,8 @@ def test_lockstep_steps_once_per_command(ros, ns, cleanup):
                 PerturbationSet([Fault(1, 'efficiency', 0.002, efficiency=0.5)]))
     commands = [(0.2, -0.1), (0.5, 0.3), (-1.0, 0.25), (0.0, 0.0), (2.0, -2.0)]
     for k, u in enumerate(commands):
-        wait_for(lambda: rec.count('enc') > k, 5.0, f'sample {k}')
+        # the encoders and sim/state are two topics: either may arrive first
+        wait_for(lambda: rec.count('enc') > k and rec.count('state') > k, 5.0, f'sample {k}')
         enc = rec.get('enc')[k]
         assert ns_from_stamp(enc.header.stamp) == stamp_ns(k, 1e-3)
         assert abs(time_from_stamp(enc.header.stamp) - k * 1e-3) < 1e-9
@@ -167,7 +168,8 @@ def test_lockstep_steps_once_per_command(ros, ns, cleanup):
         np.testing.assert_array_equal(applied.effort, result.u_motor + result.u_ext)
     # motor 1 at 50 % efficiency from t = 2 ms
     assert list(rec.get('applied')[2].effort) == [-0.5, 0.25]
-    wait_for(lambda: rec.count('tip_stamped') > len(commands), 5.0, 'the last tip sample')
+    wait_for(lambda: rec.count('tip_stamped') > len(commands) and rec.count('tip') > 1, 5.0,
+             'the last tip sample')
     tips = rec.get('tip_stamped')
     assert list(tips[0].name) == ['tip'] and len(tips[0].position) == 1
     assert rec.get('tip')[1].data == tips[1].position[0]
