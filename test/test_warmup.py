@@ -24,6 +24,7 @@ KERNELS = {
     'residual': ['residual.residual_step', 'isolation.isolation_update',
                  'residual.residual_series', 'isolation.isolation_series'],
     'loops': ['simulator.run_loop', 'analysis.analysis_loop', 'observer.observer_step'],
+    'markers': ['model.point'],
 }
 
 _CHILD = textwrap.dedent("""
@@ -140,4 +141,5 @@ def test_skip_leaves_a_group_out(monkeypatch):
     monkeypatch.setattr(warmup.subprocess, 'Popen', Done)
     monkeypatch.setattr(warmup.time, 'sleep', lambda seconds: None)
     assert warmup.main(['--skip', 'residual']) == 0
-    assert sorted(started) == ['loops', 'observer', 'plant']  # the loops do not wait for it
+    # the loops do not wait for it; the markers do, and a group skipped counts as done
+    assert sorted(started) == ['loops', 'markers', 'observer', 'plant']

@@ -83,12 +83,28 @@ def _offline_loops():
                     scenario.dt, settings)
 
 
+def _markers():
+    """
+    Compile the markers' scene (the markers node, flexarm-sim's recorded markers, the videos).
+
+    :func:`~flexarm_ros.core.geometry.arm_scene` is called as the markers node
+    calls it: the model as :class:`~flexarm_ros.core.params.FlexarmParams` (not
+    the loops' record), an estimate, a reference and a collision that acts.
+    """
+    from flexarm_ros.core.geometry import arm_scene
+    from flexarm_ros.core.params import model_params
+    from flexarm_ros.core.scenario import load_scenario
+    events = load_scenario('collisions').events
+    arm_scene(events[0].start, np.zeros(8), model_params(), np.zeros(8), np.zeros(4), 2, events)
+
+
 #: The groups, by name, in the order :func:`main` starts them.
 GROUPS = {
     'observer': _observer,
     'plant': _plant_controller_monitor,
     'residual': _residual,
     'loops': _offline_loops,
+    'markers': _markers,
 }
 #: The groups each waits for. numba's cache index is read, extended and written
 #: back without a lock, and a new entry's file takes the first number the index
@@ -105,6 +121,9 @@ AFTER = {
     'plant': (),
     'residual': ('plant',),
     'loops': ('observer', 'plant'),
+    # other signatures (the named tuple) of the model's kernels that the plant, the
+    # observer and the residual detector's groups compile for the record
+    'markers': ('observer', 'plant', 'residual'),
 }
 
 
