@@ -23,9 +23,10 @@ import yaml
 from flexarm_ros.bag import BagError, BagWriter, open_bag
 from flexarm_ros.bag.offline import (
     normalize_namespace, scheduled_events, sim_messages, sim_topics, write_sim_bag)
-from flexarm_ros.bag.series import events_from_messages, parse_joint_state, series_from_bag
+from flexarm_ros.bag.series import events_from_messages, series_from_bag
 from flexarm_ros.cli.sim import main as sim_main
-from flexarm_ros.contract.topics import VIZ_TOPICS
+from flexarm_ros.contract.codec import MessageError, parse_joint_state
+from flexarm_ros.contract.topics import LAYOUTS, VIZ_TOPICS
 from flexarm_ros.core.model import clamped_angles
 from flexarm_ros.core.scenario import load_scenario, SCENARIO_DIR, scenario_from_dict
 from flexarm_ros.core.simulator import SERIES, Simulation
@@ -393,6 +394,16 @@ def test_events_from_messages():
     assert events_from_messages([json.dumps(dict(fault, end=math.inf))], notes) == []
 
 
+def test_the_series_read_each_topic_with_its_contract_layout():
+    # the fields and joint names the series take from each topic are its layout's
+    from flexarm_ros.bag import series
+    from flexarm_ros.contract.codec import _FIELDS
+    for key, (topic, fields, names) in series._STAMPED.items():
+        layout = LAYOUTS[topic]
+        assert layout.names == tuple(names), key
+        assert tuple(f for f, n in zip(_FIELDS, layout.lengths) if n) == fields, key
+
+
 @pytest.mark.parametrize('frame_id, names, arrays', [
     ('', ('joint1', 'joint2'), ([0.5, -1.0], [], [])),
     ('base', ('joint1', 'joint2', 'mode1', 'mode2'), ([1.0, 2.0, 3.0, 4.0], [5.0] * 4, [])),
@@ -402,16 +413,15 @@ def test_events_from_messages():
     ('', ('joint1', 'joint2'), ([], [], [0.25, 0.5])),
 ])
 def test_parse_joint_state_matches_rclpy(frame_id, names, arrays):
+    # the contract's CDR parser, which the layouts fall back to (bags read without rclpy)
     msg = joint_state(stamp_from_ns(3_000_000_123), names, *[a or None for a in arrays])
     msg.header.frame_id = frame_id
-    parsed = parse_joint_state(serialize_message(msg))
-    assert parsed is not None
-    stamp, got_names, got = parsed
-    assert stamp == 3_000_000_123
-    assert [n.decode() for n in got_names] == list(names)
+    stamp, got_frame, got_names, *got = parse_joint_state(serialize_message(msg))
+    assert stamp == 3_000_000_123 and got_frame == frame_id
+    assert list(got_names) == list(names)
     assert [list(a) for a in got] == [list(a) for a in arrays]
-    assert parse_joint_state(b'\x01\x00\x00\x00' + b'\x00' * 40) is None  # big endian
-    assert parse_joint_state(serialize_message(msg)[:14]) is None
+    with pytest.raises(MessageError):
+        parse_joint_state(serialize_message(msg)[:14])
 
 
 def test_encoded_messages_decode_to_the_messages(run):

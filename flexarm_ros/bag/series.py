@@ -37,9 +37,7 @@ rest); :attr:`RecordedRun.notes` says what was missing or odd.
 
 import bisect
 import json
-import math
 import os
-import struct
 
 import numpy as np
 import yaml
@@ -47,10 +45,9 @@ import yaml
 from flexarm_ros.bag.definitions import BagError
 from flexarm_ros.bag.offline import METADATA_NAME
 from flexarm_ros.bag.reader import BagReader, open_bag
-from flexarm_ros.contract.messages import joint_values
-from flexarm_ros.contract.stamps import ns_from_stamp
+from flexarm_ros.contract.codec import MessageError
 from flexarm_ros.contract.topics import (
-    JOINTS, MONITOR_STAMPED_NAMES, normalize_namespace, STATE_NAMES, TIP_NAME, Topics)
+    JOINTS, LAYOUTS, MONITOR_STAMPED_NAMES, normalize_namespace, STATE_NAMES, TIP_NAME, Topics)
 from flexarm_ros.core.model import clamped_angles
 from flexarm_ros.core.monitor import monitor_epsilon, NOT_ACTIVE
 from flexarm_ros.core.perturbations import perturbations_from_events, split_applied_torque
@@ -58,8 +55,8 @@ from flexarm_ros.core.scenario import Collision, MAX_DURATION, scenario_from_dic
 from flexarm_ros.core.simulator import RESIDUAL_SERIES, SERIES
 from flexarm_ros.core.yamlsafe import safe_load
 
-__all__ = ['RecordedRun', 'detect_namespace', 'events_from_messages', 'parse_joint_state',
-           'recorded_scenario', 'series_from_bag']
+__all__ = ['RecordedRun', 'detect_namespace', 'events_from_messages', 'recorded_scenario',
+           'series_from_bag']
 
 #: Stamped topics read into the series: key -> (topic, fields, joint names).
 _STAMPED = {
@@ -330,90 +327,20 @@ def _grid_dt(stamps, scenario, notes):
     return step_ns / 1e9
 
 
-_U32 = struct.Struct('<I')
-_HEAD = struct.Struct('<iII')
-_DOUBLES = {}
-_FIELD_INDEX = {'position': 0, 'velocity': 1, 'effort': 2}
-
-
-def parse_joint_state(data):
+def _values(bag_msg, layout):
     """
-    Read a ``sensor_msgs/JointState`` from its CDR bytes (little endian) without rclpy.
+    ``(stamp_ns, values)`` of a JointState message of the arm, or None if it is not usable.
 
-    About five times faster than deserializing, for the bulk of a recording.
-
-    Parameters
-    ----------
-    data : bytes
-        The serialized message (``serialize_message`` bytes).
-
-    Returns
-    -------
-    tuple or None
-        ``(stamp_ns, names, (position, velocity, effort))`` with the names as
-        bytes and the arrays as tuples of floats; None when the bytes are not
-        plain little-endian CDR (the caller then deserializes them).
-
+    The contract's byte layout of the topic decodes it
+    (:meth:`~flexarm_ros.contract.codec.JointStateLayout.decode`, the nodes'
+    own): a message of exactly the layout's bytes in one struct unpack, any
+    other (names in another order or absent, big endian) through the general
+    CDR parser; other names, sizes or a non-finite value make it unusable.
     """
     try:
-        if data[0] != 0 or data[1] != 1:
-            return None
-        sec, nsec, length = _HEAD.unpack_from(data, 4)
-        off = (8 + 4 + length + 3) & ~3
-        (count,) = _U32.unpack_from(data, off + 4)
-        off += 4
-        names = []
-        for _ in range(count):
-            off = (off + 3) & ~3
-            (length,) = _U32.unpack_from(data, off + 4)
-            if length < 1:
-                return None
-            names.append(bytes(data[off + 8:off + 7 + length]))
-            off += 4 + length
-        arrays = []
-        for _ in range(3):
-            off = (off + 3) & ~3
-            (count,) = _U32.unpack_from(data, off + 4)
-            off += 4
-            if count:
-                off = (off + 7) & ~7
-                unpack = _DOUBLES.get(count)
-                if unpack is None:
-                    if count > 1 << 20:
-                        return None
-                    unpack = _DOUBLES[count] = struct.Struct(f'<{count}d').unpack_from
-                arrays.append(unpack(data, off + 4))
-                off += 8 * count
-            else:
-                arrays.append(())
-    except (struct.error, IndexError):
+        return layout.decode(bag_msg.data)
+    except MessageError:
         return None
-    if off + 4 > len(data):
-        return None
-    return sec * 1_000_000_000 + nsec, names, arrays
-
-
-def _values(reader, bag_msg, fields, names, encoded):
-    """``(stamp_ns, values)`` of a JointState message, or None if it is not usable."""
-    parsed = parse_joint_state(bag_msg.data)
-    if parsed is not None and tuple(parsed[1]) == encoded:
-        arrays = parsed[2]
-        values = []
-        for field in fields:
-            arr = arrays[_FIELD_INDEX[field]]
-            if len(arr) != len(names):
-                return None
-            values.extend(arr)
-        if not all(map(math.isfinite, values)):
-            return None
-        return parsed[0], values
-    # another order, no names, big endian: rclpy and the nodes' own check
-    msg = reader.decode(bag_msg)
-    try:
-        values = np.concatenate([joint_values(msg, field, names) for field in fields])
-    except ValueError:
-        return None
-    return ns_from_stamp(msg.header.stamp), values
 
 
 def _read(reader, ns, notes):
@@ -443,8 +370,7 @@ def _read(reader, ns, notes):
     logs = {key: [] for key in _STAMPED}
     raw = {key: [] for key in _UNSTAMPED}
     rejected = {}
-    encoded = {key: tuple(name.encode() for name in names)
-               for key, (_, _, names) in _STAMPED.items()}
+    layouts = {key: LAYOUTS[topic] for key, (topic, _, _) in _STAMPED.items()}
     if not wanted:
         return stamped, logs, raw
     for bag_msg in reader.messages(topics=wanted):
@@ -452,8 +378,7 @@ def _read(reader, ns, notes):
         if kind == 'u':
             raw[key].append((bag_msg.log_time_ns, reader.decode(bag_msg).data))
             continue
-        _, fields, names = _STAMPED[key]
-        item = _values(reader, bag_msg, fields, names, encoded[key])
+        item = _values(bag_msg, layouts[key])
         if item is None:
             rejected[bag_msg.topic] = rejected.get(bag_msg.topic, 0) + 1
             continue
