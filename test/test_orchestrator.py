@@ -295,7 +295,9 @@ def test_separate_processes_match_the_offline_run(offline, fault_runs, record_pr
     _check_detected(result.series, sim, sc)
     # a clean shutdown: every node ended on SIGINT with status 0
     assert result.died == []
-    assert all(code == 0 for code in result.exit_codes.values()), result.exit_codes
+    failed = {name: code for name, code in result.exit_codes.items() if code != 0}
+    assert not failed, (failed, [ln for ln in log.splitlines()
+                                 if any(ln.startswith(f'[{name}]') for name in failed)][-40:])
     speed = graph.get('sim_seconds_per_wall_second')
     record_property('processes_sim_seconds_per_wall_second', speed)
     print(f'processes: {speed} sim s per wall s, max |x - offline| = {worst:.3g}, '
