@@ -26,7 +26,7 @@ from flexarm_ros.bag.offline import (
 from flexarm_ros.bag.series import events_from_messages, series_from_bag
 from flexarm_ros.cli.sim import main as sim_main
 from flexarm_ros.contract.codec import MessageError, parse_joint_state
-from flexarm_ros.contract.topics import LAYOUTS, VIZ_TOPICS
+from flexarm_ros.contract.topics import LAYOUTS, STATE_NAMES, VIZ_TOPICS
 from flexarm_ros.core.model import clamped_angles
 from flexarm_ros.core.scenario import load_scenario, SCENARIO_DIR, scenario_from_dict
 from flexarm_ros.core.simulator import SERIES, Simulation
@@ -395,13 +395,14 @@ def test_events_from_messages():
 
 
 def test_the_series_read_each_topic_with_its_contract_layout():
-    # the fields and joint names the series take from each topic are its layout's
+    # the columns each stamped series takes are its topic's layout's values
     from flexarm_ros.bag import series
-    from flexarm_ros.contract.codec import _FIELDS
-    for key, (topic, fields, names) in series._STAMPED.items():
-        layout = LAYOUTS[topic]
-        assert layout.names == tuple(names), key
-        assert tuple(f for f, n in zip(_FIELDS, layout.lengths) if n) == fields, key
+    widths = {key: LAYOUTS[topic].count for key, topic in series._STAMPED.items()}
+    assert widths == {'x': 8, 'xhat': 8, 'enc': 2, 'tip': 1, 'thc_hat': 4, 'u': 2, 'ref': 4,
+                      'applied': 2, 'monitor': 2, 'disturbance': 2}
+    assert LAYOUTS[series._STAMPED['x']].names == tuple(STATE_NAMES)
+    assert LAYOUTS[series._STAMPED['monitor']].lengths == (2, 0, 0)
+    assert LAYOUTS[series._STAMPED['u']].lengths == (0, 0, 2)
 
 
 @pytest.mark.parametrize('frame_id, names, arrays', [

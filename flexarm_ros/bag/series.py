@@ -46,8 +46,7 @@ from flexarm_ros.bag.definitions import BagError
 from flexarm_ros.bag.offline import METADATA_NAME
 from flexarm_ros.bag.reader import BagReader, open_bag
 from flexarm_ros.contract.codec import MessageError
-from flexarm_ros.contract.topics import (
-    JOINTS, LAYOUTS, MONITOR_STAMPED_NAMES, normalize_namespace, STATE_NAMES, TIP_NAME, Topics)
+from flexarm_ros.contract.topics import LAYOUTS, normalize_namespace, Topics
 from flexarm_ros.core.model import clamped_angles
 from flexarm_ros.core.monitor import monitor_epsilon, NOT_ACTIVE
 from flexarm_ros.core.perturbations import perturbations_from_events, split_applied_torque
@@ -58,18 +57,19 @@ from flexarm_ros.core.yamlsafe import safe_load
 __all__ = ['RecordedRun', 'detect_namespace', 'events_from_messages', 'recorded_scenario',
            'series_from_bag']
 
-#: Stamped topics read into the series: key -> (topic, fields, joint names).
+#: Stamped topics read into the series: key -> topic. Their fields, joint names and
+#: widths are the contract's byte layouts (:data:`~flexarm_ros.contract.topics.LAYOUTS`).
 _STAMPED = {
-    'x': (Topics.SIM_STATE, ('position', 'velocity'), STATE_NAMES),
-    'xhat': (Topics.ESTIMATED_STATE, ('position', 'velocity'), STATE_NAMES),
-    'enc': (Topics.ENCODERS, ('position',), JOINTS),
-    'tip': (Topics.TIP_DEFLECTION_STAMPED, ('position',), (TIP_NAME,)),
-    'thc_hat': (Topics.ESTIMATED_ENCODERS, ('position', 'velocity'), JOINTS),
-    'u': (Topics.TORQUE_COMMAND, ('effort',), JOINTS),
-    'ref': (Topics.REFERENCE, ('position', 'velocity'), JOINTS),
-    'applied': (Topics.APPLIED_TORQUE, ('effort',), JOINTS),
-    'monitor': (Topics.MONITOR_STAMPED, ('position',), MONITOR_STAMPED_NAMES),
-    'disturbance': (Topics.DISTURBANCE, ('effort',), JOINTS),
+    'x': Topics.SIM_STATE,
+    'xhat': Topics.ESTIMATED_STATE,
+    'enc': Topics.ENCODERS,
+    'tip': Topics.TIP_DEFLECTION_STAMPED,
+    'thc_hat': Topics.ESTIMATED_ENCODERS,
+    'u': Topics.TORQUE_COMMAND,
+    'ref': Topics.REFERENCE,
+    'applied': Topics.APPLIED_TORQUE,
+    'monitor': Topics.MONITOR_STAMPED,
+    'disturbance': Topics.DISTURBANCE,
 }
 #: Unstamped topics: key -> topic.
 _UNSTAMPED = {
@@ -347,7 +347,7 @@ def _read(reader, ns, notes):
     """Decode the arm's topics: stamped values by stamp, unstamped ones with log times."""
     unknown = reader.unknown_types()
     topics = {}
-    for key, (topic, _, _) in _STAMPED.items():
+    for key, topic in _STAMPED.items():
         topics[_full(topic, ns)] = ('s', key)
     for key, topic in _UNSTAMPED.items():
         topics[_full(topic, ns)] = ('u', key)
@@ -370,7 +370,7 @@ def _read(reader, ns, notes):
     logs = {key: [] for key in _STAMPED}
     raw = {key: [] for key in _UNSTAMPED}
     rejected = {}
-    layouts = {key: LAYOUTS[topic] for key, (topic, _, _) in _STAMPED.items()}
+    layouts = {key: LAYOUTS[topic] for key, topic in _STAMPED.items()}
     if not wanted:
         return stamped, logs, raw
     for bag_msg in reader.messages(topics=wanted):
@@ -519,7 +519,7 @@ def series_from_bag(reader, namespace=None):
     all_stamps = [s for key in _STAMPED for s, _ in stamped[key]]
     if not all_stamps:
         raise BagError(f'{path}: no stamped samples of the arm {ns or "/"!r} (none of '
-                       + ', '.join(_full(_STAMPED[k][0], ns) for k in _STAMPED) + ')')
+                       + ', '.join(_full(_STAMPED[k], ns) for k in _STAMPED) + ')')
     dt = _grid_dt(all_stamps, scenario, notes)
     ks = [int(round(s / (dt * 1e9))) for s in (min(all_stamps), max(all_stamps))]
     k0, n = ks[0], ks[1] - ks[0] + 1
@@ -528,13 +528,12 @@ def series_from_bag(reader, namespace=None):
         raise BagError(f'{path}: the stamps of {ns or "/"} span {n} steps of {dt!r} s for at '
                        f'most {densest} messages per topic: mixed time bases (sim time and '
                        f'wall time)?')
-    widths = {'x': 8, 'xhat': 8, 'enc': 2, 'tip': 1, 'thc_hat': 4, 'u': 2, 'ref': 4,
-              'applied': 2, 'monitor': 2, 'disturbance': 2}
     d = {}
     present = {}
-    for key, width in widths.items():
+    for key, topic in _STAMPED.items():
         if stamped[key]:
-            d[key] = _file(stamped[key], k0, n, dt, width, _full(_STAMPED[key][0], ns), notes)
+            d[key] = _file(stamped[key], k0, n, dt, LAYOUTS[topic].count, _full(topic, ns),
+                           notes)
     t = (k0 + np.arange(n)) * dt
     series = {'t': t}
     recorded = {}
