@@ -35,6 +35,8 @@ import sys
 import tempfile
 import time
 
+from machine import busy_core_seconds  # bench/machine.py (bench/ is no package)
+
 from flexarm_ros.campaign import engine
 from flexarm_ros.campaign.engine import load_results, run_campaign
 from flexarm_ros.campaign.runs import run_one
@@ -57,7 +59,7 @@ def _starts_child(method, count):
     """In a fresh process: start ``count`` one-worker clusters, one task each."""
     if method == 'spawn':  # Dask's default: the engine's switch to the forkserver left out
         import dask
-        engine._worker_start_method = lambda: dask.config.set({})
+        engine._worker_start_method = lambda: (dask.config.set({}), False)
     for _ in range(count):
         client, cluster = engine._client(1, None)
         try:
@@ -67,21 +69,15 @@ def _starts_child(method, count):
             cluster.close()
 
 
-def _busy():
-    with open('/proc/stat', encoding='ascii') as stream:
-        fields = [int(v) for v in stream.readline().split()[1:8]]
-    return (sum(fields) - fields[3] - fields[4]) / os.sysconf('SC_CLK_TCK')
-
-
 def _starts(count, repeat, out):
     """Busy core-seconds of ``count`` cluster starts, forked against spawned workers."""
     figures = {'forkserver': [], 'spawn': []}
     for _ in range(repeat):
         for method in figures:
-            busy, wall = _busy(), time.perf_counter()
+            busy, wall = busy_core_seconds(), time.perf_counter()
             subprocess.run([sys.executable, os.path.abspath(__file__), '--starts-child', method,
                             str(count)], check=True)
-            figures[method].append((_busy() - busy, time.perf_counter() - wall))
+            figures[method].append((busy_core_seconds() - busy, time.perf_counter() - wall))
     for method, values in figures.items():
         text = ', '.join(f'{b:.2f} core-s ({w:.2f} s)' for b, w in values)
         out.write(f'  {count} one-worker cluster starts, workers {method}: {text}\n')

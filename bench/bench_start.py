@@ -18,14 +18,9 @@ import subprocess
 import sys
 import time
 
+from machine import busy_core_seconds  # bench/machine.py (bench/ is no package)
+
 from flexarm_ros.orchestrator.forked import FORK_ENV
-
-
-def _busy_seconds():
-    with open('/proc/stat', encoding='ascii') as stream:
-        fields = [int(v) for v in stream.readline().split()[1:]]
-    # user nice system idle iowait irq softirq steal: all but idle and iowait
-    return (sum(fields[:8]) - fields[3] - fields[4]) / os.sysconf('SC_CLK_TCK')
 
 
 def run_once(scenario, duration, fork, domain):
@@ -34,10 +29,10 @@ def run_once(scenario, duration, fork, domain):
     env[FORK_ENV] = '1' if fork else '0'
     command = [sys.executable, '-m', 'flexarm_ros.cli.run', scenario, '-p',
                f'duration={duration}', '--no-record', '--namespace', 'bench_start']
-    busy0, wall0 = _busy_seconds(), time.monotonic()
+    busy0, wall0 = busy_core_seconds(), time.monotonic()
     proc = subprocess.run(command, env=env, stdout=subprocess.DEVNULL,
                           stderr=subprocess.PIPE, text=True)
-    wall, busy = time.monotonic() - wall0, _busy_seconds() - busy0
+    wall, busy = time.monotonic() - wall0, busy_core_seconds() - busy0
     if proc.returncode != 0:
         raise SystemExit(f'flexarm-run failed ({proc.returncode}):\n{proc.stderr[-2000:]}')
     return wall, busy
