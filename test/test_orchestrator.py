@@ -293,8 +293,12 @@ def test_separate_processes_match_the_offline_run(offline, fault_runs, record_pr
                                                  if 'torque command' in ln or 'WARN' in ln])
     worst = _check_series(result, ref)
     _check_detected(result.series, sim, sc)
-    # a clean shutdown: every node ended on SIGINT with status 0
+    # a clean shutdown: every node ended on SIGINT with status 0, one after the other,
+    # the last started first
     assert result.died == []
+    stop = graph['stop']
+    assert list(stop) == graph['nodes'][::-1], stop
+    assert {v['ended_by'] for v in stop.values()} == {'SIGINT'}, stop
     failed = {name: code for name, code in result.exit_codes.items() if code != 0}
     assert not failed, (failed, [ln for ln in log.splitlines()
                                  if any(ln.startswith(f'[{name}]') for name in failed)][-40:])

@@ -20,7 +20,7 @@ import pytest
 from ros_helpers import isolate_dds, wait_for
 
 from flexarm_ros.orchestrator import forked
-from flexarm_ros.orchestrator.processes import describe_exit, NodeProcess
+from flexarm_ros.orchestrator.processes import describe_exit, NodeProcess, stop_processes
 
 isolate_dds()
 LINUX_FORK = sys.platform.startswith('linux') and os.environ.get(forked.FORK_ENV) != '0'
@@ -185,3 +185,92 @@ def test_a_node_whose_interpreter_settings_differ_is_executed():
         _env(NUMBA_CACHE_DIR=os.environ.get('NUMBA_CACHE_DIR', '') + '-other'))
     assert proc.lines[0] == ('the environment differs from the fork server in NUMBA_CACHE_DIR: '
                              'executing the node instead')
+
+
+# ----------------------------------------------------------------------------
+# The stop of a group: SIGINT one process at a time, then SIGTERM, then SIGKILL.
+
+_CHILD = textwrap.dedent("""
+    import os, signal, sys, time
+    log, mode = sys.argv[1], sys.argv[2]
+    def note(what):
+        with open(log, 'a') as out:
+            out.write(f'{what} {time.monotonic():.6f}\\n')
+    def on_int(signum, frame):
+        if mode in ('ignore-int', 'ignore-all'):
+            note('int-ignored')
+            return
+        note('int')
+        time.sleep(0.2)  # a teardown that takes a while
+        note('exit')
+        os._exit(0)
+    def on_term(signum, frame):
+        note('term')
+        if mode != 'ignore-all':
+            os._exit(3)
+    signal.signal(signal.SIGINT, on_int)
+    signal.signal(signal.SIGTERM, on_term)
+    note('ready')
+    while True:
+        time.sleep(0.05)
+""")
+
+
+def _children(tmp_path, modes):
+    procs = []
+    for i, mode in enumerate(modes):
+        log = tmp_path / f'child{i}.log'
+        proc = NodeProcess(f'child{i}', [sys.executable, '-c', _CHILD, str(log), mode], _env())
+        procs.append((proc.start(), log))
+    for proc, log in procs:
+        wait_for(lambda log=log: log.exists() and 'ready' in log.read_text(), 30.0,
+                 f'{proc.name} to be ready')
+    return procs
+
+
+def _events(log):
+    return [(word, float(t)) for word, t in (line.split() for line in log.read_text().split('\n')
+                                             if line)]
+
+
+def test_a_group_gets_its_sigints_one_at_a_time(tmp_path):
+    procs = _children(tmp_path, ['normal'] * 3)
+    codes = stop_processes([p for p, _ in procs], timeout=10.0)
+    assert {k: codes[k] for k in ('child0', 'child1', 'child2')} == {
+        'child0': 0, 'child1': 0, 'child2': 0}
+    assert codes['_phase'] == {'child0': 'SIGINT', 'child1': 'SIGINT', 'child2': 'SIGINT'}
+    assert all(0.2 <= codes['_seconds'][name] < 10.0 for name in codes['_phase'])
+    times = [dict(_events(log)) for _, log in procs]
+    # each child's teardown began after the one before it had ended, in the order given
+    for before, after in zip(times, times[1:]):
+        assert after['int'] >= before['exit'], (before, after)
+
+
+def test_all_at_once_overlaps_the_teardowns(tmp_path):
+    procs = _children(tmp_path, ['normal'] * 3)
+    codes = stop_processes([p for p, _ in procs], timeout=10.0, one_at_a_time=False)
+    assert set(codes['_phase'].values()) == {'SIGINT'}
+    times = [dict(_events(log)) for _, log in procs]
+    assert max(t['int'] for t in times) < min(t['exit'] for t in times)
+
+
+def test_a_process_that_ignores_sigint_gets_sigterm_then_sigkill(tmp_path):
+    procs = _children(tmp_path, ['ignore-int', 'normal', 'ignore-all'])
+    codes = stop_processes([p for p, _ in procs], timeout=1.0)
+    assert codes['_phase'] == {'child0': 'SIGTERM', 'child1': 'SIGINT', 'child2': 'SIGKILL'}
+    assert (codes['child0'], codes['child1'], codes['child2']) == (3, 0, -signal.SIGKILL)
+    words = [[w for w, _ in _events(log)] for _, log in procs]
+    assert words == [['ready', 'int-ignored', 'term'], ['ready', 'int', 'exit'],
+                     ['ready', 'int-ignored', 'term']]
+    # the one that ignored its SIGINT held the next back by its timeout only
+    t0, t1 = dict(_events(procs[0][1])), dict(_events(procs[1][1]))
+    assert 1.0 <= t1['int'] - t0['int-ignored'] < 5.0
+    assert codes['_seconds']['child2'] >= 1.0 + 1.0  # its SIGINT's timeout, then SIGTERM's
+
+
+def test_processes_that_had_exited_are_reported_as_such(tmp_path):
+    done = NodeProcess('done', [sys.executable, '-c', 'pass'], _env()).start()
+    assert done.wait(30.0) == 0
+    never = NodeProcess('never', [sys.executable, '-c', 'pass'], _env())
+    codes = stop_processes([done, never], timeout=1.0)
+    assert codes == {'done': 0, '_phase': {'done': 'exited'}, '_seconds': {'done': None}}

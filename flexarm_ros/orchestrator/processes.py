@@ -6,8 +6,8 @@ its output read by a thread, kept (the last lines, for error reports) and
 forwarded prefixed with ``[name]``. On Linux the child gets SIGTERM when the
 orchestrator dies (``prctl(PR_SET_PDEATHSIG)``), then its niceness
 (:func:`flexarm_ros.forkserver.setup_node_process`, shared with forked
-nodes). :func:`stop_processes` stops a group: SIGINT, wait; SIGTERM, wait;
-then SIGKILL.
+nodes). :func:`stop_processes` stops a group: SIGINT to one process at a
+time, each waited for; then SIGTERM, wait; then SIGKILL.
 """
 
 import collections
@@ -197,42 +197,78 @@ class NodeProcess:
         return f'{self.name} (pid {self.pid}): {describe_exit(self.returncode)}'
 
 
-def stop_processes(processes, timeout=5.0):
+def stop_processes(processes, timeout=5.0, one_at_a_time=True):
     """
     Stop node processes: SIGINT, wait; SIGTERM, wait; then SIGKILL.
+
+    By default the SIGINTs go one at a time: each process, in the order
+    given, gets its SIGINT once the one before has exited (or has had
+    ``timeout`` to do so). So no two nodes tear down their DDS participants
+    at once: in Fast DDS 2.14 (Jazzy's), a node deleting its participant
+    while it learns that another node's writers are gone was seen to
+    deadlock (``DomainParticipant::set_listener`` waiting for a discovery
+    callback that never returns, the GIL held, so neither SIGINT nor SIGTERM
+    ends it): about one graph stop in a hundred here when all the nodes got
+    their SIGINT together. SIGTERM and SIGKILL, for the processes still
+    running after that, go to all of them at once.
 
     Parameters
     ----------
     processes : iterable of NodeProcess
-        The processes to stop (those never started are skipped).
+        The processes to stop, in that order (those never started are skipped).
     timeout : float
-        Wall time each phase waits for all the processes [s].
+        Wall time each process has after its SIGINT, and all the processes
+        after the SIGTERM [s]. With ``one_at_a_time`` false, the SIGINT phase
+        also waits ``timeout`` for all of them together.
+    one_at_a_time : bool
+        Send SIGINT to one process at a time, as above; all at once if false.
 
     Returns
     -------
     dict
         ``{name: exit code}``; also records which phase ended each one in
         ``'_phase'`` of the result (``{name: 'SIGINT' | 'SIGTERM' | 'SIGKILL'
-        | 'exited'}``).
+        | 'exited'}``) and how long each took after its first signal in
+        ``'_seconds'`` (``{name: s}``, None for one that had exited).
 
     """
     procs = [p for p in processes if p.popen is not None]
     phase = {}
+    seconds = {}
+    sent = {}
     for proc in procs:
         if not proc.running:
             phase[proc.name] = 'exited'
-    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            seconds[proc.name] = None
+
+    def ended(proc, sig):
+        phase[proc.name] = sig.name
+        seconds[proc.name] = round(time.monotonic() - sent[proc.name], 4)
+
+    def send(proc, sig):
+        sent.setdefault(proc.name, time.monotonic())
+        proc.send(sig)
+
+    if one_at_a_time:
+        for proc in [p for p in procs if p.running]:
+            send(proc, signal.SIGINT)
+            if proc.wait(timeout) is not None:
+                ended(proc, signal.SIGINT)
+    signals = (signal.SIGTERM, signal.SIGKILL) if one_at_a_time else (
+        signal.SIGINT, signal.SIGTERM, signal.SIGKILL)
+    for sig in signals:
         alive = [p for p in procs if p.running]
         if not alive:
             break
         for proc in alive:
-            proc.send(sig)
+            send(proc, sig)
         deadline = time.monotonic() + (timeout if sig != signal.SIGKILL else 5.0)
         for proc in alive:
             if proc.wait(deadline - time.monotonic()) is not None:
-                phase[proc.name] = sig.name
+                ended(proc, sig)
     for proc in procs:
         proc.join_output()
     codes = {p.name: p.returncode for p in procs}
     codes['_phase'] = phase
+    codes['_seconds'] = seconds
     return codes

@@ -24,8 +24,10 @@ connected yet, so that no subscriber misses sample 0. The run ends when the
 plant reports ``run complete`` on ``/diagnostics`` and the samples are in (or
 all ``n_steps`` samples are in), when a node process dies, or after the
 wall-clock timeout.
-Shutdown sends SIGINT to the node processes, waits, then SIGTERM and
-SIGKILL; then the recorder is stopped.
+Shutdown sends SIGINT to the node processes one at a time, the last started
+first, each once the one before has exited (:func:`stop_processes`: no two
+DDS participants are torn down together); then SIGTERM and SIGKILL to any
+still running; then the recorder is stopped.
 """
 
 import os
@@ -123,6 +125,7 @@ class GraphRun:
         self.died = []
         self.exit_codes = {}
         self.stop_phases = {}
+        self.stop_seconds = {}
         self.start_wall = None
         self.plant_start_wall = None
         self.end_wall = None
@@ -364,7 +367,7 @@ class GraphRun:
 
     def stop(self):
         """
-        Stop the nodes (SIGINT, SIGTERM, SIGKILL), the recorder, the executor; idempotent.
+        Stop the nodes (SIGINT one by one, SIGTERM, SIGKILL), recorder, executor; idempotent.
 
         Returns
         -------
@@ -381,8 +384,10 @@ class GraphRun:
         if rec is not None:
             rec.catch_up(self.spinner is not None and self.spinner.spinning)
         if self.processes:
-            codes = stop_processes(self.processes.values(), self.options.stop_timeout)
+            codes = stop_processes(reversed(list(self.processes.values())),
+                                   self.options.stop_timeout)
             self.stop_phases = codes.pop('_phase')
+            self.stop_seconds = codes.pop('_seconds')
             self.exit_codes = codes
         if rec is not None:
             code = rec.stop()  # nothing is in flight any more
@@ -409,6 +414,10 @@ class GraphRun:
         }
         if self.recording is not None:
             facts['recording'] = dict(self.recording.facts)
+        if self.stop_phases:
+            facts['stop'] = {name: {'ended_by': self.stop_phases.get(name),
+                                    'seconds': self.stop_seconds.get(name)}
+                             for name in self.stop_phases}
         if self.collector is None:
             return facts
         facts.update(self.collector.facts())
