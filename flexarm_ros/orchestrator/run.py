@@ -50,18 +50,104 @@ from flexarm_ros.orchestrator.processes import (
 from flexarm_ros.orchestrator.recording import Recording
 from flexarm_ros.orchestrator.spin import Spinner
 
-__all__ = ['GraphRun', 'Interrupted', 'interrupt_on_signals', 'run_graph']
+__all__ = ['ANSWER_WAIT', 'call_until_success', 'GraphRun', 'Interrupted', 'interrupt_on_signals',
+           'run_graph']
 
 #: Wall time to wait for the last samples once the plant reports completion [s].
 _GRACE = 3.0
 _POLL = 0.01
 #: Wall time between two ``~/start`` (or ``~/connected``) calls refused [s].
 _START_RETRY = 0.1
+#: Wall time a ``~/start`` or ``~/connected`` request waits for its answer
+#: before it is sent again [s] (:func:`call_until_success`).
+ANSWER_WAIT = 2.0
 
 
 def _refused(response):
     """Why a ``Trigger`` response refuses (its message), or None when it succeeds."""
     return None if response.success else response.message
+
+
+def call_until_success(client, deadline, node, refusal=_refused, check=None, note=None,
+                       since=None, answer_wait=None):
+    """
+    Call the ``Trigger`` service of ``client`` until it succeeds; return its message.
+
+    A request not answered within ``answer_wait`` seconds is withdrawn and
+    sent again: a service may drop its answer (rmw_fastrtps sends none when
+    the client's response reader has not matched on its side within 100 ms
+    of the request; ``service_is_ready`` sees only the request's side). The
+    calls are queries or idempotent (the plant answers a second ``~/start``
+    with ``already running``).
+
+    Parameters
+    ----------
+    client : rclpy.client.Client
+        Of ``std_srvs/Trigger``, on a spinning executor.
+    deadline : float
+        ``time.monotonic()`` limit.
+    node : str
+        The serving node's name, for the messages.
+    refusal : callable
+        ``refusal(response)`` says why a response is not accepted, None when
+        it is (default: its message unless it succeeds). A refused call is
+        repeated every :data:`_START_RETRY` s.
+    check : callable, optional
+        Called while waiting; raises to give up (a node died).
+    note : callable, optional
+        ``note(text)`` for a request sent again.
+    since : float, optional
+        ``time.monotonic()`` the ``timed out after`` messages count from.
+    answer_wait : float, optional
+        Default :data:`ANSWER_WAIT`.
+
+    Raises
+    ------
+    OrchestratorError
+        ``timed out ...`` with the last answer (``no answer`` for none), or
+        the service failed.
+
+    """
+    check = check or (lambda: True)
+    since = time.monotonic() if since is None else since
+    answer_wait = ANSWER_WAIT if answer_wait is None else answer_wait
+    name = client.srv_name
+
+    def timed_out(what):
+        return OrchestratorError(f'timed out after {time.monotonic() - since:.1f} s '
+                                 f'waiting for {what}')
+    while not client.service_is_ready():
+        check()
+        if time.monotonic() >= deadline:
+            raise timed_out(f'the {node} service {name}')
+        time.sleep(_POLL)
+    answer = 'no answer'
+    while True:
+        future = client.call_async(Trigger.Request())
+        until = min(deadline, time.monotonic() + answer_wait)
+        while not future.done() and time.monotonic() < until:
+            check()
+            time.sleep(_POLL)
+        if not future.done():
+            client.remove_pending_request(future)
+            if time.monotonic() >= deadline:
+                raise timed_out(f'the {node} to answer {name} (last answer: {answer})')
+            if note is not None:
+                note(f'no answer from the {node} to {name} within {answer_wait:g} s: '
+                     'asking again')
+            continue
+        response = future.result()
+        if response is None:
+            raise OrchestratorError(f'{name} failed: {future.exception()}')
+        answer = refusal(response)
+        if answer is None:
+            return response.message
+        if time.monotonic() >= deadline:
+            raise OrchestratorError(
+                f'timed out after {time.monotonic() - since:.1f} s waiting for '
+                f'the {node} to accept {name} (last answer: {answer})')
+        check()
+        time.sleep(_START_RETRY)
 
 
 class GraphRun:
@@ -251,35 +337,9 @@ class GraphRun:
         self._call_until_success(client, self._start_limit(), node, refusal)
 
     def _call_until_success(self, client, deadline, node, refusal=_refused):
-        """
-        Call the ``Trigger`` service of ``client`` until it succeeds; return its message.
-
-        ``refusal(response)`` says why a response is not accepted, None when
-        it is (default: its message unless it succeeds).
-        """
-        name = client.srv_name
-        self._wait(client.service_is_ready, deadline, f'the {node} service {name}')
-        answer = 'no answer'
-        while True:
-            future = client.call_async(Trigger.Request())
-            try:
-                self._wait(future.done, deadline,
-                           f'the {node} to answer {name} (last answer: {answer})')
-            except OrchestratorError:
-                client.remove_pending_request(future)
-                raise
-            response = future.result()
-            if response is None:
-                raise OrchestratorError(f'{name} failed: {future.exception()}')
-            answer = refusal(response)
-            if answer is None:
-                return response.message
-            if time.monotonic() >= deadline:
-                raise OrchestratorError(
-                    f'timed out after {time.monotonic() - self.start_wall:.1f} s waiting for '
-                    f'the {node} to accept {name} (last answer: {answer})')
-            self.check()
-            time.sleep(_START_RETRY)
+        """Call ``node``'s ``Trigger`` service until it succeeds (:func:`call_until_success`)."""
+        return call_until_success(client, deadline, node, refusal, check=self.check,
+                                  note=self._note, since=self.start_wall)
 
     def unrecorded_topics(self):
         """Return the graph's topics the recorder has no subscription to (:class:`Recording`)."""
