@@ -36,6 +36,8 @@ import subprocess
 import sys
 import time
 
+from machine import busy_core_seconds  # bench/machine.py (bench/ is no package)
+
 
 def one_loop(runs, duration, stop, out):
     """Run the graphs; print one JSON line per run to ``out``."""
@@ -88,7 +90,7 @@ def main(argv=None):
         one_loop(args.runs, args.duration, args.stop, sys.stdout)
         return 0
     procs = []
-    t0 = time.monotonic()
+    t0, busy0 = time.monotonic(), busy_core_seconds()
     for i in range(args.loops):
         env = dict(os.environ, ROS_DOMAIN_ID=str(args.domain + i),
                    ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
@@ -107,7 +109,8 @@ def main(argv=None):
         proc.wait()
     hung = sum(1 for r in rows if r['not_sigint'])
     failed = sum(1 for r in rows if r['status'] != 'ok')
-    print(f'stop {args.stop}: {len(rows)} graphs in {time.monotonic() - t0:.0f} s '
+    print(f'stop {args.stop}: {len(rows)} graphs in {time.monotonic() - t0:.0f} s, '
+          f'{busy_core_seconds() - busy0:.0f} busy core-s '
           f'({args.loops} loops at once, duration {args.duration:g} s)')
     print(f'  graphs with a node not ended by SIGINT with 0: {hung}')
     print(f'  runs not ok: {failed}')

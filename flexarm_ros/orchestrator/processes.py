@@ -199,7 +199,7 @@ class NodeProcess:
 
 def stop_processes(processes, timeout=5.0, one_at_a_time=True):
     """
-    Stop node processes: SIGINT, wait; SIGTERM, wait; then SIGKILL.
+    Stop node processes: SIGINT one at a time, each waited for; SIGTERM, wait; SIGKILL.
 
     By default the SIGINTs go one at a time: each process, in the order
     given, gets its SIGINT once the one before has exited (or has had
