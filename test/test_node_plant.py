@@ -25,6 +25,7 @@ from flexarm_ros.nodes.common import (
     CLOCK_QOS, COMMAND_QOS, DIAGNOSTICS_QOS, EVENTS_QOS, index_from_ns, joint_state, JOINTS,
     ns_from_stamp, SENSOR_QOS, stamp_from_ns, stamp_ns, STATE_NAMES, time_from_stamp)
 from flexarm_ros.nodes.plant import PlantNode
+from flexarm_ros.orchestrator.run import _start_refusal
 
 X0 = [0.3, -0.2, 0.01, -0.005, 0.1, 0.0, 0.0, 0.0]
 EVENTS = '[{type: actuator_fault, start: 0.002, motor: 1, mode: efficiency, efficiency: 0.5}]'
@@ -328,6 +329,10 @@ def test_autostart_false_waits_for_start(ros, ns, cleanup):
     response = _start(ros, client)
     assert not response.success and response.message.startswith('refused: the run is complete')
     assert plant.plant.k == 5
+    # the orchestrator reads it (START_COMPLETE) as a run started by an earlier request
+    # whose answer was lost; other refusals stay refusals
+    assert _start_refusal(response) is None
+    assert _start_refusal(Trigger.Response(success=False, message='refused: no')) == 'refused: no'
 
 
 def test_start_refused_until_connected_then_already_running(ros, ns, cleanup):

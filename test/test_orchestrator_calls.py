@@ -20,15 +20,21 @@ from rclpy.executors import MultiThreadedExecutor
 from ros_helpers import RosHarness, wait_for
 from std_srvs.srv import Trigger
 
+from flexarm_ros.contract.diagnostics import START_COMPLETE
 from flexarm_ros.orchestrator.graph import OrchestratorError
-from flexarm_ros.orchestrator.run import call_until_success
+from flexarm_ros.orchestrator.run import _refused, _start_refusal, call_until_success
 
 
 class Server:
-    """A ``Trigger`` service that holds the requests ``hold`` names and refuses ``refuse``."""
+    """
+    A ``Trigger`` service that holds the requests ``hold`` names and refuses ``refuse``.
 
-    def __init__(self, ros, name, hold=(), refuse=()):
+    ``answers`` gives some requests a ``(success, message)`` of their own.
+    """
+
+    def __init__(self, ros, name, hold=(), refuse=(), answers=None):
         self.hold, self.refuse = set(hold), set(refuse)
+        self.answers = dict(answers or {})
         self.release = threading.Event()
         self.requests = 0
         self.node = ros.node(f'{name}_server')
@@ -42,6 +48,8 @@ class Server:
             self.release.wait(60.0)
         response.success = k not in self.refuse
         response.message = f'request {k}'
+        if k in self.answers:
+            response.success, response.message = self.answers[k]
         return response
 
 
@@ -56,14 +64,15 @@ def ros():
 def call(ros):
     servers = []
 
-    def make(name, deadline=30.0, **kwargs):
+    def make(name, deadline=30.0, refusal=None, **kwargs):
         server = Server(ros, name, **kwargs)
         servers.append(server)
         client = ros.node(f'{name}_client').create_client(Trigger, f'/{name}')
         notes = []
         try:
             message = call_until_success(client, time.monotonic() + deadline, 'server',
-                                         note=notes.append, answer_wait=0.3)
+                                         refusal or _refused, note=notes.append,
+                                         answer_wait=0.3)
         except OrchestratorError as exc:
             message = exc
         return message, notes, server
@@ -95,3 +104,16 @@ def test_no_answer_at_all_times_out_with_the_requests_repeated(call):
     # every 0.3 s a new request, each withdrawn; all of them reached the server
     assert len(notes) >= 2
     wait_for(lambda: server.requests == len(notes) + 1, 10.0, 'the requests at the server')
+
+
+def test_the_plant_complete_after_a_lost_start_answer_counts_as_started(call):
+    # the first ~/start started the run; its answer was lost, and the run ended before
+    # the request was sent again
+    complete = f'{START_COMPLETE} (k = 300, duration = 0.3 s); set a larger duration'
+    message, notes, server = call('start', hold={1}, refusal=_start_refusal,
+                                  answers={2: (False, complete)})
+    assert message == complete and server.requests == 2 and len(notes) == 1
+    # the plant's other refusals are still refusals; success is success
+    message, _, server = call('start_refused', refusal=_start_refusal, answers={
+        1: (False, 'refused: the loop is not connected yet (/ns/sim/state)')})
+    assert (message, server.requests) == ('request 2', 2)

@@ -8,7 +8,8 @@ used by the nodes and by ``flexarm-sim --record`` alike, and
 residual detector's isolation decisions on ``monitor/isolation``
 (:func:`isolation_status`, read back by :func:`isolation_result`); the
 answer of the loop nodes' ``~/connected`` (:func:`connected_message`, read
-back by :func:`connected_counts`).
+back by :func:`connected_counts`), and how the plant's ``~/start`` refuses
+a complete run (:data:`START_COMPLETE`).
 """
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -21,6 +22,7 @@ from flexarm_ros.core.names import describe, RESULT_FIELDS
 __all__ = [
     'COMPONENTS',
     'FLAG_STATUS',
+    'START_COMPLETE',
     'connected_counts',
     'connected_message',
     'controller_status',
@@ -199,6 +201,11 @@ def isolation_result(status):
     """Return the decision (dict of the RESULT_FIELDS) carried by an isolation status."""
     values = {kv.key: kv.value for kv in status.values}
     return {k: float(values.get(k, 'nan')) for k in RESULT_FIELDS}
+
+
+#: The start of the plant's ``~/start`` answer when its run is complete; the
+#: orchestrator accepts it after an answer that was lost (the run it started ended).
+START_COMPLETE = 'refused: the run is complete'
 
 
 def connected_message(matched, missing):

@@ -61,7 +61,7 @@ from std_msgs.msg import Float64, String
 from std_srvs.srv import Trigger
 
 from flexarm_ros.contract.codec import encode_clock, encode_float64, MessageError
-from flexarm_ros.contract.diagnostics import plant_status
+from flexarm_ros.contract.diagnostics import plant_status, START_COMPLETE
 from flexarm_ros.contract.stamps import stamp_ns
 from flexarm_ros.contract.topics import (
     CLOCK_QOS, COMMAND_PUB_QOS, COMMAND_QOS, EVENTS_QOS, LAYOUTS, SENSOR_QOS, Topics)
@@ -360,7 +360,7 @@ class PlantNode(FlexarmNode):
         if self.halted:
             response.message = f'refused: the plant diverged at step {k}; restart the node'
         elif self.complete:
-            response.message = (f'refused: the run is complete (k = {k}, duration = '
+            response.message = (f'{START_COMPLETE} (k = {k}, duration = '
                                 f"{self.param_values['duration']} s); set a larger duration "
                                 f'to resume it')
         elif self.started:

@@ -37,7 +37,7 @@ import time
 
 from std_srvs.srv import Trigger
 
-from flexarm_ros.contract.diagnostics import connected_counts
+from flexarm_ros.contract.diagnostics import connected_counts, START_COMPLETE
 from flexarm_ros.nodes.common import write_params_file
 from flexarm_ros.orchestrator.collection import Collector
 from flexarm_ros.orchestrator.forked import start_forkserver
@@ -68,6 +68,21 @@ def _refused(response):
     return None if response.success else response.message
 
 
+def _start_refusal(response):
+    """
+    Why the plant's ``~/start`` answer refuses, or None.
+
+    :data:`~flexarm_ros.contract.diagnostics.START_COMPLETE` (``refused: the run
+    is complete ...``) is accepted: the graph's plant waits for
+    ``~/start`` (``autostart: false``), so a complete run was started by an
+    earlier request of ours whose answer was lost (:func:`call_until_success`
+    sends it again), and the run ended within the answer's wait.
+    """
+    if not response.success and response.message.startswith(START_COMPLETE):
+        return None
+    return _refused(response)
+
+
 def call_until_success(client, deadline, node, refusal=_refused, check=None, note=None,
                        since=None, answer_wait=None):
     """
@@ -78,7 +93,7 @@ def call_until_success(client, deadline, node, refusal=_refused, check=None, not
     the client's response reader has not matched on its side within 100 ms
     of the request; ``service_is_ready`` sees only the request's side). The
     calls are queries or idempotent (the plant answers a second ``~/start``
-    with ``already running``).
+    with ``already running``, or that its run is complete).
 
     Parameters
     ----------
@@ -143,9 +158,7 @@ def call_until_success(client, deadline, node, refusal=_refused, check=None, not
         if answer is None:
             return response.message
         if time.monotonic() >= deadline:
-            raise OrchestratorError(
-                f'timed out after {time.monotonic() - since:.1f} s waiting for '
-                f'the {node} to accept {name} (last answer: {answer})')
+            raise timed_out(f'the {node} to accept {name} (last answer: {answer})')
         check()
         time.sleep(_START_RETRY)
 
@@ -305,7 +318,8 @@ class GraphRun:
         Returns
         -------
         str
-            The plant's answer (``started ...`` or ``already running ...``).
+            The plant's answer (``started ...`` or ``already running ...``; ``refused:
+            the run is complete ...`` after a lost answer, :func:`_start_refusal`).
 
         Raises
         ------
@@ -313,7 +327,8 @@ class GraphRun:
             ``timed out ...`` with the plant's last refusal, or a node died.
 
         """
-        answer = self._call_until_success(self.collector.start_client, deadline, 'plant')
+        answer = self._call_until_success(self.collector.start_client, deadline, 'plant',
+                                          _start_refusal)
         self._note(f'plant: {answer}')
         return answer
 
