@@ -68,6 +68,21 @@ def _refused(response):
     return None if response.success else response.message
 
 
+def _poll(condition, limit, check):
+    """Wait until ``condition()``, calling ``check()`` meanwhile; False once ``limit`` passed."""
+    while not condition():
+        check()
+        if time.monotonic() >= limit:
+            return False
+        time.sleep(_POLL)
+    return True
+
+
+def _timed_out(since, what):
+    return OrchestratorError(f'timed out after {time.monotonic() - since:.1f} s waiting for '
+                             f'{what}')
+
+
 def _start_refusal(response):
     """
     Why the plant's ``~/start`` answer refuses, or None.
@@ -127,26 +142,15 @@ def call_until_success(client, deadline, node, refusal=_refused, check=None, not
     since = time.monotonic() if since is None else since
     answer_wait = ANSWER_WAIT if answer_wait is None else answer_wait
     name = client.srv_name
-
-    def timed_out(what):
-        return OrchestratorError(f'timed out after {time.monotonic() - since:.1f} s '
-                                 f'waiting for {what}')
-    while not client.service_is_ready():
-        check()
-        if time.monotonic() >= deadline:
-            raise timed_out(f'the {node} service {name}')
-        time.sleep(_POLL)
+    if not _poll(client.service_is_ready, deadline, check):
+        raise _timed_out(since, f'the {node} service {name}')
     answer = 'no answer'
     while True:
         future = client.call_async(Trigger.Request())
-        until = min(deadline, time.monotonic() + answer_wait)
-        while not future.done() and time.monotonic() < until:
-            check()
-            time.sleep(_POLL)
-        if not future.done():
+        if not _poll(future.done, min(deadline, time.monotonic() + answer_wait), check):
             client.remove_pending_request(future)
             if time.monotonic() >= deadline:
-                raise timed_out(f'the {node} to answer {name} (last answer: {answer})')
+                raise _timed_out(since, f'the {node} to answer {name} (last answer: {answer})')
             if note is not None:
                 note(f'no answer from the {node} to {name} within {answer_wait:g} s: '
                      'asking again')
@@ -158,7 +162,7 @@ def call_until_success(client, deadline, node, refusal=_refused, check=None, not
         if answer is None:
             return response.message
         if time.monotonic() >= deadline:
-            raise timed_out(f'the {node} to accept {name} (last answer: {answer})')
+            raise _timed_out(since, f'the {node} to accept {name} (last answer: {answer})')
         check()
         time.sleep(_START_RETRY)
 
@@ -223,8 +227,7 @@ class GraphRun:
         self.signum = None
         self.died = []
         self.exit_codes = {}
-        self.stop_phases = {}
-        self.stop_seconds = {}
+        self.stop_facts = {}
         self.start_wall = None
         self.plant_start_wall = None
         self.end_wall = None
@@ -364,13 +367,8 @@ class GraphRun:
         write_prefixed(self.options.output, 'flexarm-run', text)
 
     def _wait(self, condition, deadline, what):
-        while not condition():
-            self.check()
-            if time.monotonic() >= deadline:
-                raise OrchestratorError(f'timed out after '
-                                        f'{time.monotonic() - self.start_wall:.1f} s waiting '
-                                        f'for {what}')
-            time.sleep(_POLL)
+        if not _poll(condition, deadline, self.check):
+            raise _timed_out(self.start_wall, what)
 
     def check(self):
         """Raise :class:`OrchestratorError` if a node process died or a callback raised."""
@@ -461,8 +459,9 @@ class GraphRun:
         if self.processes:
             codes = stop_processes(reversed(list(self.processes.values())),
                                    self.options.stop_timeout)
-            self.stop_phases = codes.pop('_phase')
-            self.stop_seconds = codes.pop('_seconds')
+            phases, seconds = codes.pop('_phase'), codes.pop('_seconds')
+            self.stop_facts = {name: {'ended_by': ended_by, 'seconds': seconds.get(name)}
+                               for name, ended_by in phases.items()}
             self.exit_codes = codes
         if rec is not None:
             code = rec.stop()  # nothing is in flight any more
@@ -489,10 +488,8 @@ class GraphRun:
         }
         if self.recording is not None:
             facts['recording'] = dict(self.recording.facts)
-        if self.stop_phases:
-            facts['stop'] = {name: {'ended_by': self.stop_phases.get(name),
-                                    'seconds': self.stop_seconds.get(name)}
-                             for name in self.stop_phases}
+        if self.stop_facts:
+            facts['stop'] = dict(self.stop_facts)
         if self.collector is None:
             return facts
         facts.update(self.collector.facts())
