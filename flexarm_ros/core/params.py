@@ -125,7 +125,8 @@ def _parsed(path):
 
     Every scenario that is validated reads the defaults (the injector's fire
     service validates each event as a scenario): parsing ``flexarm.yaml`` took
-    most of that time. The caller gets a deep copy of the document.
+    most of that time. The document returned is the cached one: :func:`load_config`
+    hands its callers a deep copy.
     """
     stat = os.stat(path)
     key = os.path.abspath(path)
