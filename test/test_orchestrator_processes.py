@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 from ros_helpers import isolate_dds, wait_for
@@ -192,7 +193,7 @@ def test_a_node_whose_interpreter_settings_differ_is_executed():
 
 _CHILD = textwrap.dedent("""
     import os, signal, sys, time
-    log, mode = sys.argv[1], sys.argv[2]
+    log, mode, teardown = sys.argv[1], sys.argv[2], float(sys.argv[3])
     def note(what):
         with open(log, 'a') as out:
             out.write(f'{what} {time.monotonic():.6f}\\n')
@@ -201,7 +202,7 @@ _CHILD = textwrap.dedent("""
             note('int-ignored')
             return
         note('int')
-        time.sleep(0.2)  # a teardown that takes a while
+        time.sleep(teardown)  # a teardown that takes a while
         note('exit')
         os._exit(0)
     def on_term(signum, frame):
@@ -216,11 +217,12 @@ _CHILD = textwrap.dedent("""
 """)
 
 
-def _children(tmp_path, modes):
+def _children(tmp_path, modes, teardown=0.2):
     procs = []
     for i, mode in enumerate(modes):
         log = tmp_path / f'child{i}.log'
-        proc = NodeProcess(f'child{i}', [sys.executable, '-c', _CHILD, str(log), mode], _env())
+        proc = NodeProcess(f'child{i}', [sys.executable, '-c', _CHILD, str(log), mode,
+                                         str(teardown)], _env())
         procs.append((proc.start(), log))
     for proc, log in procs:
         wait_for(lambda log=log: log.exists() and 'ready' in log.read_text(), 30.0,
@@ -247,7 +249,8 @@ def test_a_group_gets_its_sigints_one_at_a_time(tmp_path):
 
 
 def test_all_at_once_overlaps_the_teardowns(tmp_path):
-    procs = _children(tmp_path, ['normal'] * 3)
+    # a teardown long enough that a child scheduled late still gets its SIGINT before any ends
+    procs = _children(tmp_path, ['normal'] * 3, teardown=1.0)
     codes = stop_processes([p for p, _ in procs], timeout=10.0, one_at_a_time=False)
     assert set(codes['_phase'].values()) == {'SIGINT'}
     times = [dict(_events(log)) for _, log in procs]
@@ -256,15 +259,18 @@ def test_all_at_once_overlaps_the_teardowns(tmp_path):
 
 def test_a_process_that_ignores_sigint_gets_sigterm_then_sigkill(tmp_path):
     procs = _children(tmp_path, ['ignore-int', 'normal', 'ignore-all'])
+    began = time.monotonic()  # CLOCK_MONOTONIC: the children's clock too
     codes = stop_processes([p for p, _ in procs], timeout=1.0)
     assert codes['_phase'] == {'child0': 'SIGTERM', 'child1': 'SIGINT', 'child2': 'SIGKILL'}
     assert (codes['child0'], codes['child1'], codes['child2']) == (3, 0, -signal.SIGKILL)
     words = [[w for w, _ in _events(log)] for _, log in procs]
     assert words == [['ready', 'int-ignored', 'term'], ['ready', 'int', 'exit'],
                      ['ready', 'int-ignored', 'term']]
-    # the one that ignored its SIGINT held the next back by its timeout only
+    # the one that ignored its SIGINT held the next back by its timeout, counted from the
+    # parent's sending (child0 may note its SIGINT late on a busy machine), and by no more
     t0, t1 = dict(_events(procs[0][1])), dict(_events(procs[1][1]))
-    assert 1.0 <= t1['int'] - t0['int-ignored'] < 5.0
+    assert t1['int'] - began >= 1.0
+    assert t1['int'] - t0['int-ignored'] < 5.0
     assert codes['_seconds']['child2'] >= 1.0 + 1.0  # its SIGINT's timeout, then SIGTERM's
 
 
