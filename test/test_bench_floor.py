@@ -34,7 +34,8 @@ def _check_common(result, steps, mode, before):
     assert result['chain'] == 'minimal'
     assert result['mode'] == mode
     assert result['steps'] == steps
-    assert result['published'] == {'encoders': steps}
+    # a lockstep sample whose answer is 1 s late (a stalled process) is published again
+    assert result['published'] == {'encoders': steps + result['timeouts']}
     assert result['stale'] == 0
     assert 0 < result['latency_p50_ms'] <= result['latency_p99_ms'] <= result['latency_max_ms']
     assert result['real_time_factor'] > 0

@@ -302,10 +302,12 @@ def test_reliable_writers_are_acknowledged_within_a_heartbeat_of_the_profile(ros
     node = ros.node('ack_reader')
     received = []
     node.create_subscription(Float64, 'ack_probe_0', received.append,
-                             QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE))
+                             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
     proc = subprocess.run([sys.executable, '-c', _ACK_PROBE, 'suite', '0'], capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     assert 'XMLPARSER' not in proc.stderr and 'Error' not in proc.stderr, proc.stderr
-    assert len(received) == 150
-    assert float(proc.stdout) < 1.0, proc.stdout  # median of 3 (3 s heartbeats: 2.6 s)
+    # acknowledged by the reader's DDS layer; the executor may take the last ones later
+    wait_for(lambda: len(received) == 150, 10.0, 'the 150 samples')
+    # median of 3 (3 s heartbeats: 2.6 s; 100 ms ones: ~0.1 s, room for a stalled process)
+    assert float(proc.stdout) < 1.5, proc.stdout

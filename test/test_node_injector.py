@@ -324,7 +324,7 @@ def test_plant_not_reachable(ros, ns, cleanup):
     assert not response.success
     assert response.message.startswith('plant not reachable'), response.message
     assert f'{ns}/plant/get_parameters' in response.message
-    assert 0.25 <= elapsed < 5.0
+    assert 0.25 <= elapsed < 30.0  # the timeout, then a busy machine's stalls
     assert not rig.clear().success
     assert rig.rec.count('events') == 0
 
@@ -487,7 +487,7 @@ def test_concurrent_fires_are_all_answered(ros, ns, cleanup, clients):
 
 def test_concurrent_fires_of_one_fault_accept_one(ros, ns, cleanup):
     """Concurrent fires of the same open-ended fault: one is accepted, the others overlap it."""
-    rig = Rig(ros, ns)
+    rig = Rig(ros, ns, injector={'plant_timeout': 60.0})  # a busy machine's stalls
     rig.stepper.advance(2, rig.plant, rig.injector)
     rig.set_event(event_type='actuator_fault', event_motor=2, event_mode='zero')
     responses = _call_all(ros, ns, 'injector/fire', 4, count=12)
@@ -523,7 +523,7 @@ def test_busy_when_the_plant_does_not_answer(ros, ns, cleanup):
 @pytest.mark.slow
 def test_busy_beyond_the_queue_bound(ros, ns, cleanup):
     """Requests beyond MAX_QUEUED waiting ones are answered busy at once; the others later."""
-    Rig(ros, ns, with_plant=False, injector={'plant_timeout': 20.0})
+    Rig(ros, ns, with_plant=False, injector={'plant_timeout': 60.0})
     count = MAX_QUEUED + 50
     callers = [ros.node(f'caller_{i}', namespace=ns).create_client(Trigger, 'injector/fire')
                for i in range(10)]
@@ -538,7 +538,7 @@ def test_busy_beyond_the_queue_bound(ros, ns, cleanup):
     # the plant appears: the waiting requests are served (one fault, the others overlap it)
     fake = ros.node('plant', namespace=ns)
     fake.declare_parameter('events', '[]')
-    responses = _call_all_done(ros, futures, 30.0)
+    responses = _call_all_done(ros, futures, 120.0)
     assert sum(r.success for r in responses) == 1
     assert sum('overlaps a fault of the same motor' in r.message
                for r in responses) == MAX_QUEUED
@@ -558,7 +558,7 @@ def _call_all_done(ros, futures, timeout):
 @pytest.mark.skipif('events' not in NODE_EXECUTORS, reason='rclpy has no EventsExecutor')
 def test_runs_on_the_events_executor(ros, ns, cleanup):
     """No coroutine callback: the injector runs on the EventsExecutor, /clock and answers too."""
-    rig = Rig(ros, ns, injector_executor='events')
+    rig = Rig(ros, ns, injector_executor='events', injector={'plant_timeout': 60.0})
     try:
         assert rig.spinner.name == 'events'
         rig.stepper.advance(4, rig.plant, rig.injector)

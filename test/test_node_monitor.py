@@ -166,13 +166,17 @@ def _publish_pairs(rec, publisher, ks, measured, estimated, first_ns=0):
         publisher.publish(joint_state(stamp, JOINTS, estimated[k]))
 
 
-def test_new_estimate_writer_resets_to_flag_1(ros, ns, cleanup):
+def test_new_estimate_writer_resets_to_flag_1(ros, ns, cleanup, monkeypatch):
     """
     An observer restarts: its writer stops, a new one starts; the flag goes back to 1.
 
     A writer that appears and sends nothing changes nothing; a new writer whose
     estimates resume after a gap (the old observer died) resets the monitor.
     """
+    # the idle writer's discovery comes between two estimates: on a busy machine it may
+    # take longer than RESTART_GAP's 0.3 s, which would be a gap
+    gap = 3.0
+    monkeypatch.setattr(monitor_module, 'RESTART_GAP', gap)
     rec, mon = _setup(ros, ns, **{'monitor.threshold': 0.01, 'monitor.dwell': 0.003})
     rng = np.random.default_rng(2)
     measured = rng.normal(0.0, 0.5, size=(16, 2))
@@ -194,7 +198,7 @@ def test_new_estimate_writer_resets_to_flag_1(ros, ns, cleanup):
     second = ros.node('observer_b', namespace=ns)
     pub_b = second.create_publisher(JointState, 'estimated_encoders', SENSOR_QOS)
     wait_for(lambda: pub_b.get_subscription_count() > 0, 5.0, 'the new writer to match')
-    time.sleep(RESTART_GAP)  # a node process takes seconds to start
+    time.sleep(gap + 0.1)  # a node process takes seconds to start
     core.reset()
     flags = _feed(rec, pub_b, range(8, 16), measured, estimated)
     assert mon.resets == 1

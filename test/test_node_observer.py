@@ -141,7 +141,9 @@ def test_descriptors_and_qos(ros, ns, cleanup):
 
 def test_buffers_by_stamp_steps_once_and_recovers(ros, ns, cleanup):
     feeder = Feeder(ros, ns)
-    observer = _observer(ros, ns, initial_estimate=XHAT0, input_timeout=0.1, max_lag=2)
+    # inputs that come are never overdue (a busy machine may stall the test for a while);
+    # input_timeout is shortened below, where inputs never come
+    observer = _observer(ros, ns, initial_estimate=XHAT0, input_timeout=30.0, max_lag=2)
     feeder.connect(observer)
     ref_obs = _reference_observer()
 
@@ -182,6 +184,7 @@ def test_buffers_by_stamp_steps_once_and_recovers(ros, ns, cleanup):
     np.testing.assert_array_equal(xhat, ref_obs.xhat)
 
     # sample 2 loses its tip; sample 3 is complete: integrate over 2 with the held inputs
+    assert _set(ros, feeder.client, 'input_timeout', 0.1).successful
     feeder.sensors(2, Y[2], tip=False)
     feeder.sync(observer)
     assert observer.steps == 2 and feeder.rec.count('state') == 3

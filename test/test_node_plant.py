@@ -248,10 +248,15 @@ def test_bad_commands_rejected_and_last_valid_held(ros, ns, cleanup):
 
 def test_step_timeout_holds_the_command(ros, ns, cleanup):
     rec = _recorder(ros, ns)
-    plant = _plant(ros, ns, initial_state=X0, step_timeout=0.1)
+    # sample 0's answer is not late however busy the machine; then the timeout is short
+    plant = _plant(ros, ns, initial_state=X0, step_timeout=30.0)
     wait_for(lambda: rec.count('enc') > 0, 5.0, 'sample 0')
     rec.command_publisher.publish(
         joint_state(rec.get('enc')[0].header.stamp, JOINTS, effort=[0.3, 0.1]))
+    wait_for(lambda: rec.count('applied') >= 1, 10.0, 'step 0')
+    assert plant.timeouts == 0
+    client = ros.parameter_client(rec, plant)
+    assert _set(ros, client, 'step_timeout', 0.1).successful
     wait_for(lambda: plant.timeouts >= 1, 5.0, 'a step timeout')
     warn = wait_for(lambda: [s for s in _statuses(rec, plant) if s.message == 'step timeout'],
                     5.0, 'the step timeout diagnostic')

@@ -64,7 +64,9 @@ def ros():
 def call(ros):
     servers = []
 
-    def make(name, deadline=30.0, refusal=None, **kwargs):
+    # answers come in milliseconds; the waits leave room for a busy machine's stalls, and
+    # calls that must be sent once get a long one
+    def make(name, deadline=30.0, refusal=None, answer_wait=5.0, **kwargs):
         server = Server(ros, name, **kwargs)
         servers.append(server)
         client = ros.node(f'{name}_client').create_client(Trigger, f'/{name}')
@@ -72,7 +74,7 @@ def call(ros):
         try:
             message = call_until_success(client, time.monotonic() + deadline, 'server',
                                          refusal or _refused, note=notes.append,
-                                         answer_wait=0.3)
+                                         answer_wait=answer_wait)
         except OrchestratorError as exc:
             message = exc
         return message, notes, server
@@ -87,9 +89,9 @@ def test_an_answered_call_is_sent_once(call):
 
 
 def test_a_call_without_answer_is_sent_again(call):
-    message, notes, server = call('lost', hold={1})
+    message, notes, server = call('lost', hold={1}, answer_wait=1.0)
     assert message == 'request 2' and server.requests == 2
-    assert notes == ['no answer from the server to /lost within 0.3 s: asking again']
+    assert notes == ['no answer from the server to /lost within 1 s: asking again']
 
 
 def test_a_refused_call_is_repeated_until_accepted(call):
@@ -98,10 +100,10 @@ def test_a_refused_call_is_repeated_until_accepted(call):
 
 
 def test_no_answer_at_all_times_out_with_the_requests_repeated(call):
-    message, notes, server = call('silent', deadline=1.0, hold={1, 2, 3, 4, 5})
+    message, notes, server = call('silent', deadline=5.0, hold=set(range(1, 9)), answer_wait=1.0)
     assert isinstance(message, OrchestratorError)
     assert 'waiting for the server to answer /silent (last answer: no answer)' in str(message)
-    # every 0.3 s a new request, each withdrawn; all of them reached the server
+    # every 1 s a new request, each withdrawn; all of them reached the server
     assert len(notes) >= 2
     wait_for(lambda: server.requests == len(notes) + 1, 10.0, 'the requests at the server')
 
@@ -111,7 +113,7 @@ def test_the_plant_complete_after_a_lost_start_answer_counts_as_started(call):
     # the request was sent again
     complete = f'{START_COMPLETE} (k = 300, duration = 0.3 s); set a larger duration'
     message, notes, server = call('start', hold={1}, refusal=_start_refusal,
-                                  answers={2: (False, complete)})
+                                  answers={2: (False, complete)}, answer_wait=1.0)
     assert message == complete and server.requests == 2 and len(notes) == 1
     # the plant's other refusals are still refusals; success is success
     message, _, server = call('start_refused', refusal=_start_refusal, answers={

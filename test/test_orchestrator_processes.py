@@ -202,7 +202,15 @@ _CHILD = textwrap.dedent("""
             note('int-ignored')
             return
         note('int')
-        time.sleep(teardown)  # a teardown that takes a while
+        if mode == 'await-all':  # a teardown until every child of the group has its SIGINT
+            logs = [os.path.join(os.path.dirname(log), name)
+                    for name in os.listdir(os.path.dirname(log)) if name.endswith('.log')]
+            end = time.monotonic() + teardown
+            while time.monotonic() < end and not all(
+                    'int' in open(path).read().split() for path in logs):
+                time.sleep(0.01)
+        else:
+            time.sleep(teardown)  # a teardown that takes a while
         note('exit')
         os._exit(0)
     def on_term(signum, frame):
@@ -249,8 +257,10 @@ def test_a_group_gets_its_sigints_one_at_a_time(tmp_path):
 
 
 def test_all_at_once_overlaps_the_teardowns(tmp_path):
-    # a teardown long enough that a child scheduled late still gets its SIGINT before any ends
-    procs = _children(tmp_path, ['normal'] * 3, teardown=1.0)
+    # each child's teardown lasts until all three have had their SIGINT (at most 8 s): the
+    # teardowns overlap however late a busy machine lets a child handle its signal, if the
+    # SIGINTs went out together; one at a time, each would wait its 8 s alone
+    procs = _children(tmp_path, ['await-all'] * 3, teardown=8.0)
     codes = stop_processes([p for p, _ in procs], timeout=10.0, one_at_a_time=False)
     assert set(codes['_phase'].values()) == {'SIGINT'}
     times = [dict(_events(log)) for _, log in procs]
@@ -260,7 +270,8 @@ def test_all_at_once_overlaps_the_teardowns(tmp_path):
 def test_a_process_that_ignores_sigint_gets_sigterm_then_sigkill(tmp_path):
     procs = _children(tmp_path, ['ignore-int', 'normal', 'ignore-all'])
     began = time.monotonic()  # CLOCK_MONOTONIC: the children's clock too
-    codes = stop_processes([p for p, _ in procs], timeout=1.0)
+    # 2 s for each phase: a child that handles a signal must be done within it
+    codes = stop_processes([p for p, _ in procs], timeout=2.0)
     assert codes['_phase'] == {'child0': 'SIGTERM', 'child1': 'SIGINT', 'child2': 'SIGKILL'}
     assert (codes['child0'], codes['child1'], codes['child2']) == (3, 0, -signal.SIGKILL)
     words = [[w for w, _ in _events(log)] for _, log in procs]
@@ -269,9 +280,9 @@ def test_a_process_that_ignores_sigint_gets_sigterm_then_sigkill(tmp_path):
     # the one that ignored its SIGINT held the next back by its timeout, counted from the
     # parent's sending (child0 may note its SIGINT late on a busy machine), and by no more
     t0, t1 = dict(_events(procs[0][1])), dict(_events(procs[1][1]))
-    assert t1['int'] - began >= 1.0
-    assert t1['int'] - t0['int-ignored'] < 5.0
-    assert codes['_seconds']['child2'] >= 1.0 + 1.0  # its SIGINT's timeout, then SIGTERM's
+    assert t1['int'] - began >= 2.0
+    assert t1['int'] - t0['int-ignored'] < 6.0
+    assert codes['_seconds']['child2'] >= 2.0 + 2.0  # its SIGINT's timeout, then SIGTERM's
 
 
 def test_processes_that_had_exited_are_reported_as_such(tmp_path):
