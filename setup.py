@@ -47,8 +47,9 @@ extras_require = {
     'ros': ROS_WHEELS,
     'test': [
         'pytest>=7',
-        # the suite on three worker processes (pytest -n 3 --dist loadfile)
-        'pytest-xdist>=3',
+        # the suite on three worker processes (pytest -n 3 --dist loadfile); 3.8 lets
+        # test/conftest.py keep its order of the modules (loadscope_reorder)
+        'pytest-xdist>=3.8,<4',
         # the plugin set of ament_flake8 (Jazzy)
         'flake8>=6',
         'flake8-builtins',

@@ -10,7 +10,10 @@ test runs; the first test of each module that calls into the numeric core
 waits for it (``numba_kernels``), so that the kernels are compiled once, in
 parallel, and the node processes the tests start load them from the same
 ``NUMBA_CACHE_DIR`` instead of compiling. The modules that run no kernel
-(``no_kernels``, and the style checks) come first and run meanwhile.
+(``no_kernels``, and the style checks) come first and run meanwhile; the
+longest of the others (:data:`LONG_FIRST`) follow, so that none of them is
+left running alone at the end. xdist hands the modules out in this order
+(its own reordering by number of tests is turned off).
 """
 
 import fcntl
@@ -23,6 +26,11 @@ import pytest
 
 #: Environment variable naming the file the warm-up holds locked while it compiles.
 WARMUP_LOCK = 'FLEXARM_TEST_WARMUP_LOCK'
+
+#: The modules that take a worker longest (20-75 s each in a clean-clone run), longest
+#: first: handed out right after the modules that need no kernel.
+LONG_FIRST = ('test_replay.py', 'test_orchestrator.py', 'test_campaign.py',
+              'test_graph_lockstep.py', 'test_cli_analyze_plot.py', 'test_node_signals.py')
 
 
 def worker_domain(environ):
@@ -50,6 +58,10 @@ def pytest_configure(config):
     config.addinivalue_line(
         'markers', 'no_kernels: runs no numba kernel (here or in the processes it starts): '
         'does not wait for the warm-up')
+    if getattr(config.option, 'loadscopereorder', None):
+        # xdist >= 3.6 reorders the modules by their number of tests unless told not to
+        # (--no-loadscope-reorder): it would put the style checks, two tests, last
+        config.option.loadscopereorder = False
     if worker_domain(os.environ) is not None or WARMUP_LOCK in os.environ:
         return
     fd, path = tempfile.mkstemp(prefix='flexarm-warmup-', suffix='.lock')
@@ -74,18 +86,31 @@ def _needs_no_kernels(item):
     return any(item.get_closest_marker(name) for name in ('linter', 'no_kernels'))
 
 
-def pytest_collection_modifyitems(session, config, items):
+def module_order(items):
     """
-    Put the modules that need no kernel first, so that they run while the warm-up compiles.
+    Return the sort key of a test: the modules that need no kernel first, then LONG_FIRST.
 
-    The order within a module is kept; under xdist every worker sorts its
-    collection alike, and ``--dist loadfile`` hands the modules out in this
-    order.
+    The others keep their order, and so do the tests within a module.
     """
     free = {}
     for item in items:
         free[item.module] = free.get(item.module, True) and _needs_no_kernels(item)
-    items.sort(key=lambda item: not free[item.module])  # a stable sort
+
+    def key(item):
+        name = os.path.basename(str(item.fspath))
+        return (not free[item.module],
+                LONG_FIRST.index(name) if name in LONG_FIRST else len(LONG_FIRST))
+    return key
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """
+    Put the modules that need no kernel first, so that they run while the warm-up compiles.
+
+    Under xdist every worker sorts its collection alike, and ``--dist
+    loadfile`` hands the modules out in this order.
+    """
+    items.sort(key=module_order(items))  # a stable sort
 
 
 @pytest.fixture(scope='session')
