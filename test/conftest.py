@@ -27,10 +27,14 @@ import pytest
 #: Environment variable naming the file the warm-up holds locked while it compiles.
 WARMUP_LOCK = 'FLEXARM_TEST_WARMUP_LOCK'
 
-#: The modules that take a worker longest (20-75 s each in a clean-clone run), longest
-#: first: handed out right after the modules that need no kernel.
-LONG_FIRST = ('test_replay.py', 'test_orchestrator.py', 'test_campaign.py',
-              'test_graph_lockstep.py', 'test_cli_analyze_plot.py', 'test_node_signals.py')
+#: The modules that take a worker 10 s or more (in a clean-clone run; the first two 75-85
+#: s), longest first: handed out right after the modules that need no kernel, so that the
+#: short ones even out the workers' ends.
+LONG_FIRST = ('test_orchestrator.py', 'test_replay.py', 'test_campaign.py',
+              'test_cli_analyze_plot.py', 'test_node_signals.py', 'test_bag_series.py',
+              'test_node_common.py', 'test_orchestrator_processes.py', 'test_node_injector.py',
+              'test_graph_lockstep.py', 'test_campaign_residual.py', 'test_animation.py',
+              'test_bench_floor.py')
 
 
 def worker_domain(environ):
