@@ -63,8 +63,9 @@ def pytest_configure(config):
         'markers', 'no_kernels: runs no numba kernel (here or in the processes it starts): '
         'does not wait for the warm-up')
     if getattr(config.option, 'loadscopereorder', None):
-        # xdist >= 3.6 reorders the modules by their number of tests unless told not to
-        # (--no-loadscope-reorder): it would put the style checks, two tests, last
+        # xdist (since 3.5) hands the modules out by their number of tests unless told not
+        # to (--no-loadscope-reorder, since 3.8): it would put the style checks, two tests,
+        # last, and keep every worker waiting on the warm-up at the start
         config.option.loadscopereorder = False
     if worker_domain(os.environ) is not None or WARMUP_LOCK in os.environ:
         return
