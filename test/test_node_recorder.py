@@ -228,11 +228,11 @@ def test_batches_keep_receive_order_and_stamp_with_the_latest_clock(ros, cleanup
     assert sum(s.topic_name == '/clock' for s in Node.subscriptions.fget(rec)) == 2
     assert not any(s.topic_name == '/clock' for s in rec.subscriptions)
     n = 400
-    # two bursts: at least one batch each, whenever the drain thread gets to run (within a
-    # burst it usually takes several)
+    # two bursts, the second once the drain thread has batched the first (received_counts
+    # counts what it took): at least one batch each, however late it runs (within a burst
+    # it usually takes several)
     _publish_steps(pubs, ns, n // 2)
     wait_for(lambda: set(rec.received_counts().values()) == {n // 2}, 10.0, 'the first half')
-    wait_for(lambda: rec.written == 3 * n // 2, 10.0, 'the first half drained')
     _publish_steps(pubs, ns, n // 2, first=n // 2)
     wait_for(lambda: set(rec.received_counts().values()) == {n}, 10.0, 'the messages')
     assert rec.batches > 1
